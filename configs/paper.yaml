@@ -1,0 +1,67 @@
+# The paper's scene (Sec. 3): every stated value, and every open choice with a one-line reason.
+# Units: SI. Field descriptions and ranges: pipeline/config.py. Measurements behind the choices: README.md.
+scene:
+  particles: 4000               # paper
+  d50: 4.0e-3                   # open: makes the paper's dt 0.42 of the critical estimate (limit 0.5)
+  d_min_ratio: 0.5              # paper
+  d_max_ratio: 1.5              # paper
+  uniformity_coefficient: 1.69  # paper
+  grading_weighting: area       # open: d50 = number median, Cu from the mass (area) grading curve fits the paper best
+  density: 2.0e3                # paper
+  thickness: 1.0                # open: PFC2D convention, stresses in Pa for a 1 m slice
+  seed: 1                       # open: any; the study varies it for the sample-to-sample spread
+contact:
+  kn: 2.5e8                     # paper
+  kt_over_kn: 0.25              # paper
+  friction: 0.5                 # paper (phi = 26.57 deg)
+  normal_damping: 0.1           # open: a light contact dashpot removes elastic rattle, restitution 0.73
+  tangential_damping: 0.0       # open: sliding friction dissipates in shear; no second dashpot needed
+  local_damping: 0.0            # open: none while loading, so the biaxial response is not damped artificially
+integration:
+  dt: 1.0e-6                    # paper
+  max_dt_fraction: 0.5          # open: conservative Gershgorin estimate; refuse dt above half of it
+  allow_unstable_dt: false
+  skin_ratio: 0.1               # open: Verlet skin 0.1 d50, rebuilds every few hundred steps at this rate
+  track_energy: true            # the energy balance is reported for the paper scene
+packing:
+  initial_solid_fraction: 0.45  # open: a random gas well below jamming, placed without overlap
+  pressure: 2.5e5               # open: a tenth of the confining stress: jammed, small overlaps
+  local_damping: 0.7            # open: PFC's default for fast quasi-static compaction
+  servo_gain: 2.0e-2
+  max_strain_rate: 20.0
+  stress_tolerance: 0.02
+  unbalanced_tolerance: 1.0e-3
+  max_steps: 400000
+  check_every: 500
+consolidation:
+  confining_stress: 2.5e6       # open: gives the paper's mean overlap 1.0e-2 d50 with kn = 2.5e8 N/m
+  compaction_friction: 0.0      # open: frictionless compaction reaches the paper's dense e0 = 0.15
+  local_damping: 0.7            # open: equilibrium quickly; switched off for loading
+  servo_gain: 2.0e-2
+  max_strain_rate: 5.0
+  stress_tolerance: 0.005
+  unbalanced_tolerance: 1.0e-4
+  kinetic_tolerance: 1.0e-6
+  max_steps: 600000
+  check_every: 1000
+biaxial:
+  inertial_number: 2.0e-4       # open: quasi-static (I << 1e-3); see the rate study in README
+  final_axial_strain: 0.25      # open: well into the critical state
+  servo_gain: 2.0e-2
+  max_strain_rate_factor: 10.0
+  local_damping: 0.0
+  record_every_strain: 5.0e-4
+  snapshot_every_strain: 0.005  # open: pairs every 0.5 % strain; the slip stages take the nearest pair
+  snapshot_increment: 2.0e-4    # open: 0.02 % strain: small against the stages, large against round-off
+  critical_state_fraction: 0.6  # open: critical state averaged over the last 40 % of the strain
+voidcells:
+  min_overlap: 0.0
+slip:
+  beta_deg: 45.0                # paper
+  initial_loading_fraction: 0.4 # open: (a) where the deviator first reaches 40 % of its peak
+  softening_fraction: 0.5       # open: (c) halfway from peak to critical state, after the peak
+  strains: null
+  band_pixel: 0.5              # open: two pixels per mean void cell resolve the bands
+figures:
+  dpi: 150
+  formats: [png, pdf]

@@ -1,0 +1,139 @@
+"""Self-describing NetCDF artefacts: atomic writes, content hashes, schema checks.
+
+Each stage writes one NetCDF file (netCDF4 engine) whose attributes carry the schema
+version, the stage name, the resolved config sections as JSON, the upstream artefacts'
+hashes and the code version.  Nothing time-dependent goes in, so the same inputs give
+byte-identical files.  Writes go to a temporary file in the same folder, are flushed and
+fsync'ed, then renamed over the target: a reader sees the old file or the new one.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+#: Bump when the layout of any artefact changes; older artefacts are then re-made.
+SCHEMA_VERSION = 1
+
+
+class ArtefactError(RuntimeError):
+    """An artefact is missing, unreadable, corrupted or from an older schema."""
+
+
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary sibling, fsync and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        os.fchmod(fd, _umask_mode())  # mkstemp makes 0600; artefacts are shared like any file
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+
+
+def atomic_write_json(path: str | Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _unlink_quietly(p) -> None:
+    try:
+        os.unlink(p)
+    except FileNotFoundError:
+        pass
+
+
+def check_described(ds: xr.Dataset) -> None:
+    """Every variable and coordinate must carry ``units`` and ``long_name``."""
+    missing = [name for name, var in {**ds.data_vars, **ds.coords}.items()
+               if "units" not in var.attrs or "long_name" not in var.attrs]
+    if missing:
+        raise ArtefactError(f"variables without units/long_name: {', '.join(map(str, missing))}")
+
+
+def write_artefact(ds: xr.Dataset, path: str | Path, *, stage: str, config_json: str,
+                   upstream: dict[str, str], code_version: str) -> str:
+    """Stamp ``ds`` with provenance and write it atomically; returns the file's sha256."""
+    check_described(ds)
+    ds = ds.copy()
+    ds.attrs.update({
+        "schema_version": SCHEMA_VERSION,
+        "stage": stage,
+        "config": config_json,
+        "upstream_sha256": json.dumps(upstream, sort_keys=True),
+        "code_version": code_version,
+        "conventions": "SI units; stress and strain compression-positive; axis 1 = x, axis 2 = y",
+    })
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, _umask_mode())
+    os.close(fd)
+    try:
+        encoding = {name: {"zlib": True, "complevel": 1} for name, v in ds.data_vars.items()
+                    if v.dtype.kind in "fiub" and v.size > 64}
+        ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        digest = sha256_file(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        _unlink_quietly(tmp)
+        raise
+    return digest
+
+
+def read_artefact(path: str | Path, expected_sha256: str | None = None) -> xr.Dataset:
+    """Load an artefact fully into memory, checking its hash and schema version."""
+    path = Path(path)
+    if not path.is_file():
+        raise ArtefactError(f"missing artefact {path} (run its stage first)")
+    if expected_sha256 is not None and sha256_file(path) != expected_sha256:
+        raise ArtefactError(f"{path} has been changed since it was written (hash mismatch)")
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            ds = ds.load()
+    except Exception as exc:  # netCDF4 raises OSError/RuntimeError/ValueError for damaged files
+        raise ArtefactError(f"{path} is unreadable ({type(exc).__name__}: {exc}); delete it or re-run its stage") from None
+    version = ds.attrs.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ArtefactError(f"{path} has schema version {version}, this code writes {SCHEMA_VERSION}; re-run its stage")
+    return ds
+
+
+def var(dims, data, units: str, long_name: str, **attrs) -> xr.Variable:
+    """A described variable: ``var(("step",), x, "Pa", "axial stress")``."""
+    return xr.Variable(dims, np.asarray(data), attrs={"units": units, "long_name": long_name, **attrs})

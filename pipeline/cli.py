@@ -1,0 +1,158 @@
+"""``python -m pipeline``: run, inspect and compare the staged pipeline.
+
+Exit codes: 0 success, 1 ``diff`` found differences (or ``dvc-yaml --check`` found it
+stale), 2 bad input (config, missing or damaged artefact, unknown stage), 3 a simulation
+stopped because it went unstable.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+DEFAULT_CONFIG = "configs/paper.yaml"
+
+
+def _stage_names() -> list[str]:
+    from stages import STAGE_NAMES
+    return STAGE_NAMES
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def with_config(sp):
+        sp.add_argument("--config", default=DEFAULT_CONFIG, help=f"YAML config (default {DEFAULT_CONFIG})")
+        sp.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="override one config field (repeatable)")
+        sp.add_argument("--results", default="results", help="results root folder (default results/)")
+        return sp
+
+    with_config(sub.add_parser("all", help="run every stale stage in order"))
+    sp = with_config(sub.add_parser("run", help="run one stage and what it needs"))
+    sp.add_argument("stage", choices=_stage_names())
+    sp.add_argument("--force", action="store_true", help="re-run the stage even if fresh")
+    with_config(sub.add_parser("status", help="fresh / stale (why) / missing per stage"))
+    sp = with_config(sub.add_parser("path", help="print a stage's artefact path"))
+    sp.add_argument("stage", choices=_stage_names())
+    sp = with_config(sub.add_parser("metrics", help="print every stage's metrics"))
+    sp.add_argument("--json", action="store_true")
+    sp = sub.add_parser("diff", help="compare two artefacts; exit 1 if they differ beyond tolerance")
+    sp.add_argument("a")
+    sp.add_argument("b")
+    sp.add_argument("--rtol", type=float, default=0.0)
+    sp.add_argument("--atol", type=float, default=0.0)
+    sp = sub.add_parser("dvc-yaml", help="write dvc.yaml from the stage declarations")
+    sp.add_argument("--check", action="store_true", help="exit 1 if the committed dvc.yaml is stale")
+    sp.add_argument("--output", default="dvc.yaml")
+    return p
+
+
+def _graph(args):
+    from pipeline.config import load_config
+    from pipeline.graph import Graph
+    from stages import STAGES
+    cfg = load_config(args.config, args.overrides)
+    return Graph(STAGES, cfg, args.results)
+
+
+def _cmd_run(args, targets: list[str]) -> int:
+    from pipeline.lock import folder_lock
+    graph = _graph(args)
+    with folder_lock(graph.folder):
+        for t in targets:
+            graph.run(t, force=getattr(args, "force", False))
+    return 0
+
+
+def _cmd_status(args) -> int:
+    graph = _graph(args)
+    states: dict[str, str] = {}
+    for name in graph.order:
+        state, reasons = graph.status(name)
+        stale_inputs = [i for i in graph.stages[name].inputs if states.get(i) != "fresh"]
+        if state == "fresh" and stale_inputs:
+            state, reasons = "stale", [f"input {i} is {states[i]}" for i in stale_inputs]
+        states[name] = state
+        print(f"{name:14s} {state}" + (f": {'; '.join(reasons)}" if reasons else ""))
+    return 0
+
+
+def _cmd_metrics(args) -> int:
+    graph = _graph(args)
+    m = graph.metrics()
+    if args.json:
+        print(json.dumps(m, indent=2, sort_keys=True))
+        return 0
+    for stage, values in m.items():
+        print(f"[{stage}]")
+        for k, v in values.items():
+            print(f"  {k:40s} {v:.6g}" if isinstance(v, float) else f"  {k:40s} {v}")
+    return 0
+
+
+def _cmd_diff(args) -> int:
+    from pipeline.diff import diff_files
+    diffs = diff_files(args.a, args.b, args.rtol, args.atol)
+    for line in diffs:
+        print(line)
+    print(f"{len(diffs)} difference(s) beyond rtol={args.rtol} atol={args.atol}" if diffs else "identical within tolerance")
+    return 1 if diffs else 0
+
+
+def _cmd_dvc_yaml(args) -> int:
+    from pipeline.dvcgen import dvc_yaml
+    from stages import STAGES
+    text = dvc_yaml(STAGES)
+    out = Path(args.output)
+    if args.check:
+        if not out.is_file() or out.read_text() != text:
+            print(f"{out} is stale: run `python -m pipeline dvc-yaml`", file=sys.stderr)
+            return 1
+        print(f"{out} is up to date")
+        return 0
+    out.write_text(text)
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pipeline.artefacts import ArtefactError
+    from pipeline.config import ConfigError
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "all":
+            return _cmd_run(args, [_stage_names()[-1]])
+        if args.command == "run":
+            return _cmd_run(args, [args.stage])
+        if args.command == "status":
+            return _cmd_status(args)
+        if args.command == "path":
+            print(_graph(args).artefact_path(args.stage))
+            return 0
+        if args.command == "metrics":
+            return _cmd_metrics(args)
+        if args.command == "diff":
+            return _cmd_diff(args)
+        if args.command == "dvc-yaml":
+            return _cmd_dvc_yaml(args)
+    except (ConfigError, ArtefactError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except PermissionError as exc:
+        print(f"error: cannot write {exc.filename}: permission denied (choose a writable --results folder)",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; re-run the same command to continue", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        from pipeline.dem import InstabilityError
+        if isinstance(exc, InstabilityError):
+            print(f"error: simulation unstable: {exc}", file=sys.stderr)
+            return 3
+        raise
+    return 2

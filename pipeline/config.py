@@ -1,0 +1,309 @@
+"""Pydantic models of the pipeline configuration, and the one loader that reads them.
+
+Every physical field carries its unit in the description and a physical range.  A config
+file may ``extends: other.yaml`` (resolved relative to itself) and override a few fields;
+``--set section.field=value`` does the same from the command line.  Any problem raises
+:class:`ConfigError` with the field's dotted path and what would be valid, before any work.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+
+class ConfigError(ValueError):
+    """A configuration problem the user must fix; the CLI exits 2 with this message."""
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class SceneConfig(Section):
+    """The assembly: the paper's 4000 discs, their grading and material."""
+
+    particles: int = Field(4000, ge=16, le=2_000_000, description="number of discs [1]")
+    d50: float = Field(4.0e-3, gt=0, le=10.0, description="number-median disc diameter [m]")
+    d_min_ratio: float = Field(0.5, gt=0, description="smallest diameter / d50 [1]")
+    d_max_ratio: float = Field(1.5, gt=0, description="largest diameter / d50 [1]")
+    uniformity_coefficient: float = Field(1.69, gt=1.0, description="Cu = d60/d10 [1]")
+    grading_weighting: Literal["area", "number"] = Field(
+        "area", description="how Cu is read: 'area' = mass grading curve of 2D discs, 'number' = by count")
+    density: float = Field(2.0e3, gt=0, le=1e5, description="solid density [kg/m^3]")
+    thickness: float = Field(1.0, gt=0, le=1e3, description="disc thickness, PFC2D convention [m]")
+    seed: int = Field(1, ge=0, le=2**63 - 1, description="random seed of the packing [1]")
+
+    @model_validator(mode="after")
+    def _sizes(self) -> "SceneConfig":
+        if not self.d_min_ratio < 1.0 < self.d_max_ratio:
+            raise ValueError("need d_min_ratio < 1 < d_max_ratio (d50 lies inside the size range)")
+        if abs(self.d_min_ratio + self.d_max_ratio - 2.0) > 1e-9:
+            raise ValueError("d_min_ratio + d_max_ratio must equal 2 so that d50 is the number "
+                             "median of the symmetric grading (e.g. 0.5 and 1.5)")
+        return self
+
+
+class ContactConfig(Section):
+    """Paper Eq. 2.1: linear springs, Coulomb friction, no rolling resistance."""
+
+    kn: float = Field(2.5e8, gt=0, le=1e14, description="normal contact stiffness [N/m]")
+    kt_over_kn: float = Field(0.25, ge=0, le=10.0, description="tangential / normal stiffness [1]")
+    friction: float = Field(0.5, ge=0, le=1e6, description="Coulomb friction coefficient mu [1]")
+    normal_damping: float = Field(0.0, ge=0, lt=1.0, description="viscous normal damping, fraction of critical [1]")
+    tangential_damping: float = Field(0.0, ge=0, lt=1.0, description="viscous tangential damping, fraction of critical [1]")
+    local_damping: float = Field(0.0, ge=0, lt=1.0, description="Cundall local damping coefficient [1]")
+
+
+class IntegrationConfig(Section):
+    """Explicit central-difference time integration."""
+
+    dt: float = Field(1.0e-6, gt=0, le=1.0, description="time step [s]")
+    max_dt_fraction: float = Field(0.5, gt=0, le=1.0,
+                                   description="largest allowed dt / dt_crit (critical estimate) [1]")
+    allow_unstable_dt: bool = Field(False, description="run even if dt exceeds max_dt_fraction * dt_crit")
+    skin_ratio: float = Field(0.1, gt=0, le=2.0, description="Verlet skin / d50 [1]")
+    track_energy: bool = Field(True, description="book the energy balance (work, elastic, dissipation)")
+
+
+class PackingConfig(Section):
+    """Frictionless compaction of a random gas into a dense, disordered, isotropic packing."""
+
+    initial_solid_fraction: float = Field(0.45, gt=0.05, lt=0.8, description="solid fraction of the random gas [1]")
+    pressure: float = Field(2.5e5, gt=0, description="frictionless compaction stress [Pa]")
+    local_damping: float = Field(0.7, ge=0, lt=1.0, description="Cundall damping while compacting [1]")
+    servo_gain: float = Field(2e-2, gt=0, le=1.0, description="stress servo gain (see engine) [1]")
+    max_strain_rate: float = Field(20.0, gt=0, description="cap on the cell's compaction rate [1/s]")
+    stress_tolerance: float = Field(0.02, gt=0, lt=1.0, description="|p - target| / target at equilibrium [1]")
+    unbalanced_tolerance: float = Field(1e-3, gt=0, lt=1.0, description="unbalanced force ratio at equilibrium [1]")
+    max_steps: int = Field(400_000, ge=100, description="give up after this many steps [1]")
+    check_every: int = Field(500, ge=1, description="steps between equilibrium checks [1]")
+
+
+class ConsolidationConfig(Section):
+    """Isotropic consolidation to the confining stress, then equilibrium with the paper's friction."""
+
+    confining_stress: float = Field(2.5e6, gt=0, description="isotropic target stress sigma11 = sigma22 [Pa]")
+    compaction_friction: float = Field(0.0, ge=0, le=1e6,
+                                       description="friction while compressing; the paper's mu is switched on after [1]")
+    local_damping: float = Field(0.7, ge=0, lt=1.0, description="Cundall damping while consolidating [1]")
+    servo_gain: float = Field(2e-2, gt=0, le=1.0, description="stress servo gain [1]")
+    max_strain_rate: float = Field(5.0, gt=0, description="cap on the servo's rate [1/s]")
+    stress_tolerance: float = Field(0.005, gt=0, lt=1.0, description="max |sigma_aa - target| / target [1]")
+    unbalanced_tolerance: float = Field(1e-4, gt=0, lt=1.0, description="unbalanced force ratio at equilibrium [1]")
+    kinetic_tolerance: float = Field(1e-6, gt=0, lt=1.0,
+                                     description="kinetic / elastic energy at equilibrium [1]")
+    max_steps: int = Field(600_000, ge=100, description="give up after this many steps per phase [1]")
+    check_every: int = Field(1000, ge=1, description="steps between equilibrium checks [1]")
+
+
+class BiaxialConfig(Section):
+    """Strain-controlled axis 2, stress-controlled axis 1 (paper Sec. 3)."""
+
+    inertial_number: float = Field(1e-3, gt=0, le=1.0,
+                                   description="loading rate as I = eps_rate d50 sqrt(rho/p) [1]")
+    final_axial_strain: float = Field(0.25, gt=0, lt=1.0, description="stop at this eps22 [1]")
+    servo_gain: float = Field(2e-2, gt=0, le=1.0, description="sigma11 servo gain [1]")
+    max_strain_rate_factor: float = Field(10.0, gt=0, description="servo rate cap / axial rate [1]")
+    local_damping: float = Field(0.0, ge=0, lt=1.0, description="Cundall damping during loading [1]")
+    record_every_strain: float = Field(5e-4, gt=0, lt=0.1, description="time series interval in eps22 [1]")
+    snapshot_every_strain: float = Field(0.01, gt=0, lt=1.0, description="strain grid of snapshot pairs [1]")
+    snapshot_increment: float = Field(2e-4, gt=0, lt=0.05,
+                                      description="eps22 between the two snapshots of a pair [1]")
+    critical_state_fraction: float = Field(
+        0.6, gt=0, lt=1.0, description="critical state = mean over eps22 >= this fraction of final_axial_strain [1]")
+
+    @model_validator(mode="after")
+    def _increments(self) -> "BiaxialConfig":
+        if self.snapshot_increment >= self.snapshot_every_strain:
+            raise ValueError("snapshot_increment must be smaller than snapshot_every_strain")
+        return self
+
+
+class VoidcellsConfig(Section):
+    """Particle graph and its faces (void cells) at each snapshot pair's first snapshot."""
+
+    min_overlap: float = Field(0.0, ge=0, description="a contact is an edge when overlap > min_overlap * d50 [1]")
+
+
+class SlipConfig(Section):
+    """Slip field (paper Eq. 4.1) at initial loading, peak and softening."""
+
+    beta_deg: float = Field(45.0, gt=0, lt=90, description="slip plane angle beta [deg]")
+    initial_loading_fraction: float = Field(
+        0.4, gt=0, lt=1.0, description="stage (a): first snapshot where q/q_peak reaches this, q = stress ratio - 1 [1]")
+    softening_fraction: float = Field(
+        0.5, gt=0, lt=1.0,
+        description="stage (c): first snapshot after peak where the ratio has dropped this fraction of the way to critical [1]")
+    strains: list[float] | None = Field(None, description="explicit eps22 for (a), (b), (c); overrides the rules [1]")
+    band_pixel: float = Field(0.5, gt=0.05, le=2.0,
+                              description="raster pixel of the band spectrum / mean void-cell size [1]")
+
+    @field_validator("strains")
+    @classmethod
+    def _three(cls, v):
+        if v is not None and (len(v) != 3 or any(not 0 <= s < 1 for s in v)):
+            raise ValueError("strains must list exactly three axial strains in [0, 1)")
+        return v
+
+
+class FiguresConfig(Section):
+    dpi: int = Field(150, ge=50, le=600, description="raster resolution [dots/inch]")
+    formats: list[Literal["png", "pdf"]] = Field(["png", "pdf"], description="file formats written")
+
+
+class PipelineConfig(Section):
+    """The whole scene and every stage's settings."""
+
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="results folder name")
+    scene: SceneConfig = SceneConfig()
+    contact: ContactConfig = ContactConfig()
+    integration: IntegrationConfig = IntegrationConfig()
+    packing: PackingConfig = PackingConfig()
+    consolidation: ConsolidationConfig = ConsolidationConfig()
+    biaxial: BiaxialConfig = BiaxialConfig()
+    voidcells: VoidcellsConfig = VoidcellsConfig()
+    slip: SlipConfig = SlipConfig()
+    figures: FiguresConfig = FiguresConfig()
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> "PipelineConfig":
+        from pipeline.grading import achievable_cu
+        s = self.scene
+        lo, hi = achievable_cu(s.d_min_ratio, s.d_max_ratio, s.grading_weighting)
+        if not lo < s.uniformity_coefficient < hi:
+            raise ValueError(
+                f"scene.uniformity_coefficient = {s.uniformity_coefficient} cannot be produced with sizes "
+                f"{s.d_min_ratio}..{s.d_max_ratio} d50 ({s.grading_weighting} weighting): "
+                f"choose {lo:.3f} < Cu < {hi:.3f}")
+        ratio = self.dt_ratio
+        i = self.integration
+        if ratio > i.max_dt_fraction and not i.allow_unstable_dt:
+            raise ValueError(
+                f"integration.dt = {i.dt:.3g} s is {ratio:.2f} x the critical estimate "
+                f"{self.dt_critical:.3g} s (limit {i.max_dt_fraction}): lower dt below "
+                f"{i.max_dt_fraction * self.dt_critical:.3g} s, raise scene.d50, or set "
+                f"integration.allow_unstable_dt: true")
+        return self
+
+    @property
+    def dt_critical(self) -> float:
+        """Critical time step estimate of the smallest disc [s]."""
+        import numpy as np
+        from pipeline.dem import critical_time_step
+        s, c = self.scene, self.contact
+        r_min = 0.5 * s.d_min_ratio * s.d50
+        return float(critical_time_step(np.array([r_min]), s.density, s.thickness, c.kn, c.kn * c.kt_over_kn))
+
+    @property
+    def dt_ratio(self) -> float:
+        return self.integration.dt / self.dt_critical
+
+    def section_json(self, names: tuple[str, ...]) -> str:
+        """Canonical JSON of the named sections (the cache key's config part)."""
+        dump = self.model_dump(mode="json")
+        return json.dumps({n: dump[n] for n in names}, sort_keys=True, separators=(",", ":"))
+
+
+# ---------------------------------------------------------------------------- loading
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path} (give an existing YAML file, e.g. configs/paper.yaml)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"YAML syntax error in {path}: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _resolve(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    path = path.resolve()
+    if path in seen:
+        raise ConfigError(f"config extends itself in a cycle: {' -> '.join(map(str, seen + (path,)))}")
+    data = _read_yaml(path)
+    parent = data.pop("extends", None)
+    if seen:  # a parent's name is never inherited: each file names its own results folder
+        data.pop("name", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: 'extends' must be a file name, got {parent!r}")
+    parent_path = (path.parent / parent)
+    if not parent_path.is_file():
+        raise ConfigError(f"{path}: extends a missing file {parent_path} (fix the 'extends' path)")
+    return _merge(_resolve(parent_path, seen + (path,)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'section.field=value' -> (['section', 'field'], value parsed as YAML)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.field=value, e.g. --set scene.seed=2")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {text!r}: empty name in {key!r}")
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {text!r}: value is not valid YAML: {exc}") from None
+    return parts, value
+
+
+def _apply_override(data: dict, parts: list[str], value: Any) -> None:
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"--set {'.'.join(parts)}: {p!r} is not a section")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _format_errors(exc: ValidationError, source: str) -> str:
+    lines = [f"invalid config {source}:"]
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling; see the models in pipeline/config.py)"
+        elif "input" in err and err["type"] not in ("missing",):
+            msg = f"{msg} (got {err['input']!r})"
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def build_config(data: dict[str, Any], source: str = "<dict>") -> PipelineConfig:
+    """Validate a merged mapping; ConfigError names every bad field."""
+    try:
+        return PipelineConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_errors(exc, source)) from None
+    except (ValueError, TypeError, OverflowError) as exc:  # raised outside a field, e.g. in a property
+        raise ConfigError(f"invalid config {source}: {exc}") from None
+
+
+def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> PipelineConfig:
+    """Read, extend, override and validate a YAML config. The name defaults to the file stem."""
+    path = Path(path)
+    data = _resolve(path)
+    data.setdefault("name", path.stem)
+    for text in overrides:
+        parts, value = parse_override(text)
+        _apply_override(data, parts, value)
+    return build_config(data, str(path))
+

@@ -1,0 +1,161 @@
+"""Linear spring-dashpot contact law with Coulomb friction (2D discs), per-pair kernel.
+
+For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = H d (m, from i to j):
+
+* overlap delta = r_i + r_j - |b|; contact iff delta > 0; n = b / |b|; t = (-n_y, n_x).
+* relative velocity of j's contact point w.r.t. i's (m/s), including the affine field:
+  dv = v_j - v_i + Hdot d - (w_i r_i + w_j r_j) t      (L b = Hdot H^-1 H d = Hdot d).
+* normal force on j: Fn = kn delta - c_n (dv . n), c_n = 2 beta_n sqrt(m_eff kn), m_eff = m_i m_j / (m_i + m_j);
+  Fn is clipped at 0: the dashpot may not make the contact attractive (the clip is counted as
+  viscous dissipation, which stays >= 0 because the clip only acts while the discs separate).
+* tangential spring (force on j), incremental: the stored vector is first rotated into the current
+  tangent line keeping its magnitude, then  spring <- spring - kt dv_t dt.  If |spring| > mu kn delta
+  (Coulomb cap on the *elastic* normal force) it is rescaled to the cap (sliding) and the tangential
+  dashpot is off; otherwise f_t = spring - c_t dv_t (c_t = 2 beta_t sqrt(m_eff kt)).
+* force on j: f = Fn n + f_t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
+* pairs not in contact get spring = 0 and contribute nothing (they are skipped, not added as 0).
+
+Energy increments per step (track_energy; see integrate.py for the balance):
+  friction: with a = rotated old spring, u = trial - a, cap c: (|trial| - c)(a . trial/|trial| + c) / (2 kt),
+  which is exactly (trapezoidal spring work) - (change of |spring|^2 / 2 kt) for the step;
+  viscous normal: -(Fn - kn delta) (dv . n) dt; viscous tangential: c_t |dv_t|^2 dt.
+"""
+import numpy as np
+from numba import njit
+
+# indices of the energy counter array (J, cumulative)
+E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
+N_ENERGY = 5
+
+# kernel error codes
+OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc,
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, M, energy):
+    """Contact forces of all listed pairs, one pass in key order.
+
+    Inputs: pair arrays (cap,), s/img/v (N, 2), w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
+    Outputs (per pair k): fpair (k, 2) N force on j; tcp (k,) = n x f (torques are -r n x f);
+    delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag;
+    M (2, 2) N*1 = sum_c f (x) d (reduced contact moment; V sigma = M H^T).
+    update=False: springs are neither incremented nor written (static evaluation, no dashpots).
+    Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
+    """
+    M[0, 0] = 0.0
+    M[0, 1] = 0.0
+    M[1, 0] = 0.0
+    M[1, 1] = 0.0
+    bad = -1
+    for k in range(npair):
+        i = pi[k]
+        j = pj[k]
+        dx = (s[j, 0] - s[i, 0]) + (pT[k, 0] + img[j, 0] - img[i, 0])
+        dy = (s[j, 1] - s[i, 1]) + (pT[k, 1] + img[j, 1] - img[i, 1])
+        bx = Hm[0, 0] * dx + Hm[0, 1] * dy
+        by = Hm[1, 0] * dx + Hm[1, 1] * dy
+        rr = r[i] + r[j]
+        d2 = bx * bx + by * by
+        if not d2 < rr * rr:
+            inc[k] = 0
+            if update:
+                spring[k, 0] = 0.0
+                spring[k, 1] = 0.0
+            continue
+        dist = np.sqrt(d2)
+        nx = bx / dist
+        ny = by / dist
+        ov = rr - dist
+        if bad < 0 and ov > overlap_frac * min(r[i], r[j]):
+            bad = k
+        fel = kn * ov
+        fnt = fel
+        sx = 0.0
+        sy = 0.0
+        ftx = 0.0
+        fty = 0.0
+        if update:
+            # relative velocity of the contact points, affine part Hdot d included
+            wr = w[i] * r[i] + w[j] * r[j]
+            dvx = v[j, 0] - v[i, 0] + Hdot[0, 0] * dx + Hdot[0, 1] * dy + wr * ny
+            dvy = v[j, 1] - v[i, 1] + Hdot[1, 0] * dx + Hdot[1, 1] * dy - wr * nx
+            vn = dvx * nx + dvy * ny
+            meff = 0.0
+            if beta_n > 0.0 or beta_t > 0.0:
+                meff = 1.0 / (inv_m[i] + inv_m[j])
+            if beta_n > 0.0:
+                fnt = fel - 2.0 * beta_n * np.sqrt(meff * kn) * vn
+                if fnt < 0.0:
+                    fnt = 0.0
+                if track:
+                    energy[E_VISC_N] += -(fnt - fel) * vn * dt
+            if has_friction:
+                ax = spring[k, 0]
+                ay = spring[k, 1]
+                a2 = ax * ax + ay * ay
+                if a2 > 0.0:
+                    # rotate the stored spring into the current tangent line, keeping its magnitude
+                    an = ax * nx + ay * ny
+                    px = ax - an * nx
+                    py = ay - an * ny
+                    p2 = px * px + py * py
+                    if p2 > 0.0:
+                        sc = np.sqrt(a2 / p2)
+                        ax = px * sc
+                        ay = py * sc
+                    else:
+                        ax = 0.0
+                        ay = 0.0
+                dtx = dvx - vn * nx
+                dty = dvy - vn * ny
+                sx = ax - kt * dtx * dt
+                sy = ay - kt * dty * dt
+                cap = mu * fel
+                s2 = sx * sx + sy * sy
+                if s2 > cap * cap:
+                    sm = np.sqrt(s2)
+                    if track:
+                        energy[E_FRICTION] += (sm - cap) * ((ax * sx + ay * sy) / sm + cap) / (2.0 * kt)
+                    sx *= cap / sm
+                    sy *= cap / sm
+                    ftx = sx
+                    fty = sy
+                else:
+                    ftx = sx
+                    fty = sy
+                    if beta_t > 0.0:
+                        ct = 2.0 * beta_t * np.sqrt(meff * kt)
+                        ftx -= ct * dtx
+                        fty -= ct * dty
+                        if track:
+                            energy[E_VISC_T] += ct * (dtx * dtx + dty * dty) * dt
+                spring[k, 0] = sx
+                spring[k, 1] = sy
+        elif has_friction:
+            # static evaluation: stored spring, rotated, no increment
+            ax = spring[k, 0]
+            ay = spring[k, 1]
+            a2 = ax * ax + ay * ay
+            if a2 > 0.0:
+                an = ax * nx + ay * ny
+                px = ax - an * nx
+                py = ay - an * ny
+                p2 = px * px + py * py
+                if p2 > 0.0:
+                    sc = np.sqrt(a2 / p2)
+                    ftx = px * sc
+                    fty = py * sc
+        fx = fnt * nx + ftx
+        fy = fnt * ny + fty
+        fpair[k, 0] = fx
+        fpair[k, 1] = fy
+        tcp[k] = nx * fty - ny * ftx
+        delta[k] = ov
+        fn[k] = fnt
+        inc[k] = 1
+        M[0, 0] += fx * dx
+        M[0, 1] += fx * dy
+        M[1, 0] += fy * dx
+        M[1, 1] += fy * dy
+    return bad

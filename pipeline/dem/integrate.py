@@ -1,0 +1,196 @@
+"""Step loop (explicit central difference / leapfrog) on the deforming periodic cell, and cell control.
+
+State between steps n and n+1: s^n, img^n, H^n, springs^n, M^n (contact moment of the last force
+evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahead). One step:
+
+1. cell rate Hdot^{n+1/2} from the control, using sigma^n = M^n H^nT / V^n (stress axes), then
+   H^{n+1} = H^n + Hdot dt (only diagonal entries move);
+2. drift  s^{n+1} = s^n + (H^{n+1})^-1 v^{n+1/2} dt, wrapped into [0, 1) with the image counter;
+   (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
+3. neighbour list rebuilt if the skin could have been closed (neighbours.needs_rebuild);
+4. contact forces at n+1 (contact.pair_forces; tangential increments and dashpots use v^{n+1/2});
+5. per-particle gather in key order (no scatter), Cundall local damping, kick
+   v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
+
+Fluctuation equations of motion m dv/dt = F (the small term -m L v of the SLLOD form is neglected,
+as in YADE's periodic cell), ds/dt = H^-1 v, so the total velocity is v + L x.
+
+Cell control per axis a (H0 = reference cell, compression-positive rates and stresses):
+  strain: Hdot_aa = -strain_rate_a H0_aa
+  stress: Hdot_aa / H_aa = clip(gain (sigma_aa - target_a) / (kn / thickness) / dt, +-max_strain_rate)
+
+Energy bookkeeping (derivation). With f_c the force on j and Delta u_c the relative displacement of
+the contact points in a step, the spring work telescopes per contact:
+  sum_c <f_c> . Delta u_c  =  -(dE_elastic + D_friction + D_viscous)        (<.> = trapezoid in time)
+and Delta u_c = (fluctuation + spin part) + Hdot dt d_c. The fluctuation part summed over contacts is
+minus the work of the contact forces on the particles, which the leapfrog turns into kinetic energy
+(+ local damping) up to O(dt^2) end terms; the affine part gives the boundary work
+  dW = -dt sum_ab Hdot_ab (M^n_ab + M^{n+1}_ab) / 2  (= -V sigma : L dt, the stress power),
+so  W = dE_elastic + dE_kinetic + D_friction + D_viscous + D_local, with E_kinetic from the
+fluctuation velocities (translational + rotational) and D_local = -sum F_local . (v^old + v^new)/2 dt.
+"""
+import numpy as np
+from numba import njit
+
+from .contact import (E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, OK,
+                      pair_forces)
+from .neighbours import needs_rebuild, rebuild
+
+# indices into the float control array
+C_MODE0, C_MODE1, C_RATE0, C_RATE1, C_TARGET0, C_TARGET1, C_GAIN, C_MAXRATE, C_THICK = range(9)
+N_CTRL = 9
+# indices into the law array
+L_KN, L_KT, L_MU, L_BN, L_BT, L_ALPHA = range(6)
+
+
+@njit(cache=True)
+def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
+    """Set Hdot (2, 2) 1/s * m from the control (see module docstring); off-diagonals stay 0."""
+    thick = ctrl[C_THICK]
+    vol = abs(Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]) * thick
+    Hdot[0, 1] = 0.0
+    Hdot[1, 0] = 0.0
+    for a in range(2):
+        if ctrl[C_MODE0 + a] == 0.0:
+            Hdot[a, a] = -ctrl[C_RATE0 + a] * H0[a, a]
+        else:
+            sig = (M[a, 0] * Hm[a, 0] + M[a, 1] * Hm[a, 1]) / vol
+            rate = ctrl[C_GAIN] * (sig - ctrl[C_TARGET0 + a]) / (kn / thick) / dt
+            mx = ctrl[C_MAXRATE]
+            if rate > mx:
+                rate = mx
+            elif rate < -mx:
+                rate = -mx
+            Hdot[a, a] = rate * Hm[a, a]
+
+
+@njit(cache=True)
+def drift(s, img, v, Hm, dt):
+    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2)."""
+    det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
+    i00 = Hm[1, 1] / det
+    i01 = -Hm[0, 1] / det
+    i10 = -Hm[1, 0] / det
+    i11 = Hm[0, 0] / det
+    for p in range(s.shape[0]):
+        vx = v[p, 0] * dt
+        vy = v[p, 1] * dt
+        s[p, 0] += i00 * vx + i01 * vy
+        s[p, 1] += i10 * vx + i11 * vy
+        for a in range(2):
+            x = s[p, a]
+            if x < 0.0 or x >= 1.0:
+                k = np.floor(x)
+                x -= k
+                img[p, a] += np.int64(k)
+                # x - floor(x) may round to 1.0 for tiny negative x
+                if x >= 1.0:
+                    x = 0.0
+                    img[p, a] += 1
+                s[p, a] = x
+
+
+@njit(cache=True)
+def gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
+    """Net contact force F (N, 2) and torque tq (N,) per particle: a gather over its pairs in key order.
+    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k)."""
+    for p in range(F.shape[0]):
+        fx = 0.0
+        fy = 0.0
+        t = 0.0
+        for e in range(csr_start[p], csr_start[p + 1]):
+            k = csr_ent[e] >> 1
+            if inc[k]:
+                if csr_ent[e] & 1:
+                    fx += fpair[k, 0]
+                    fy += fpair[k, 1]
+                else:
+                    fx -= fpair[k, 0]
+                    fy -= fpair[k, 1]
+                t += tcp[k]
+        F[p, 0] = fx
+        F[p, 1] = fy
+        tq[p] = -r[p] * t
+
+
+@njit(cache=True)
+def kick(F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac, energy):
+    """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v) per component.
+    Returns (code, particle): ERR_NONFINITE or ERR_JUMP (|v| dt or |w| r dt > jump_frac r) or OK."""
+    dl = 0.0
+    for p in range(F.shape[0]):
+        for a in range(2):
+            f = F[p, a]
+            vo = v[p, a]
+            fl = 0.0
+            if alpha > 0.0:
+                fl = -alpha * abs(f) * np.sign(vo)
+            vn = vo + (f + fl) * inv_m[p] * dt
+            v[p, a] = vn
+            if track and alpha > 0.0:
+                dl -= fl * 0.5 * (vo + vn) * dt
+        if has_friction:
+            t = tq[p]
+            wo = w[p]
+            tl = 0.0
+            if alpha > 0.0:
+                tl = -alpha * abs(t) * np.sign(wo)
+            wn = wo + (t + tl) * inv_I[p] * dt
+            w[p] = wn
+            if track and alpha > 0.0:
+                dl -= tl * 0.5 * (wo + wn) * dt
+        if not (np.isfinite(v[p, 0]) and np.isfinite(v[p, 1]) and np.isfinite(w[p])):
+            return ERR_NONFINITE, p
+        lim = jump_frac * r[p] / dt
+        if v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] > lim * lim or abs(w[p]) * r[p] > lim:
+            return ERR_JUMP, p
+    energy[E_LOCAL] += dl
+    return OK, -1
+
+
+@njit(cache=True)
+def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
+              pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
+              old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc,
+              law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out):
+    """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds].
+    On a nonzero code the state is partly advanced and must be discarded by the caller."""
+    kn = law[L_KN]
+    M_old = np.empty((2, 2))  # one tiny allocation per block, not per step
+    out[0] = OK
+    out[2] = -1
+    for step in range(n_steps):
+        out[1] = step
+        cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot)
+        for a in range(2):
+            for b in range(2):
+                M_old[a, b] = M[a, b]
+        Hm[0, 0] += Hdot[0, 0] * dt
+        Hm[1, 1] += Hdot[1, 1] * dt
+        drift(s, img, v, Hm, dt)
+        if needs_rebuild(s, img, Hm, s_ref, img_ref, H_ref, skin, r_max):
+            if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
+                       s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
+                out[0] = ERR_OVERFLOW
+                return
+            out[3] += 1
+        bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
+                          delta, fn, inc, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
+                          overlap_frac, has_friction, True, track, M, energy)
+        if bad >= 0:
+            out[0] = ERR_OVERLAP
+            out[2] = bad
+            return
+        if track:
+            wk = 0.0
+            for a in range(2):
+                for b in range(2):
+                    wk += Hdot[a, b] * (M_old[a, b] + M[a, b])
+            energy[E_WORK] -= 0.5 * dt * wk
+        gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq)
+        code, p = kick(F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt, has_friction, track, jump_frac, energy)
+        if code != OK:
+            out[0] = code
+            out[2] = p
+            return
+    out[1] = n_steps

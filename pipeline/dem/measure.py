@@ -1,0 +1,102 @@
+"""Measurements on the current state (contact stress, coordination, unbalanced force, energies).
+
+Stress (compression-positive Eq. 2.2, contact part only, no kinetic/Reynolds term):
+    sigma_ab = (1/V) sum_c f_a^c b_b^c = (M H^T)_ab / V,   V = |det H| * thickness,
+with f^c the force on j (repulsive: along b, the branch from i to j) and M = sum_c f^c (x) d^c the
+reduced contact moment kept by the step loop.
+"""
+import numpy as np
+from numba import njit
+
+
+def stress(M, H, thickness):
+    """(2, 2) Pa compression-positive contact stress from the reduced moment M (2, 2) and cell H (2, 2)."""
+    vol = abs(np.linalg.det(H)) * thickness
+    return (np.asarray(M) @ np.asarray(H).T) / vol
+
+
+def kinetic_energy(v, mass):
+    """Translational kinetic energy of the fluctuation velocities v (N, 2) m/s, mass (N,) kg -> J."""
+    return 0.5 * float(np.sum(mass * np.einsum("ij,ij->i", v, v)))
+
+
+def rotational_kinetic_energy(w, inertia):
+    """Rotational kinetic energy 1/2 sum I w^2 -> J."""
+    return 0.5 * float(np.sum(inertia * w * w))
+
+
+def inertial_number(strain_rate, d50, density, p):
+    """I = |strain_rate| d50 sqrt(density / p) (nan when p <= 0)."""
+    if p <= 0.0:
+        return float("nan")
+    return abs(strain_rate) * d50 * np.sqrt(density / p)
+
+
+@njit(cache=True)
+def contact_stats(npair, pi, pj, inc, delta, fpair, spring, F, kn, kt, friction, csr_start, csr_ent):
+    """Per-contact statistics of the last force evaluation.
+
+    Returns (n_contacts, mean_overlap m, max_overlap m, elastic_normal J, elastic_tangential J,
+    unbalanced_force_ratio, z_no_rattlers). Elastic energies: kn delta^2 / 2 and |spring|^2 / (2 kt).
+    Unbalanced ratio = mean_p |F_p| / mean_c |f_c| (0 without contacts or contact force).
+    Rattlers: particles with fewer than 2 contacts (3 if frictionless) are removed iteratively;
+    Z without rattlers = 2 Nc' / N' over the remaining particles (0 if none remain).
+    """
+    n = F.shape[0]
+    cnt = np.zeros(n, np.int64)
+    nc = 0
+    ov_sum = 0.0
+    ov_max = 0.0
+    en = 0.0
+    et = 0.0
+    fsum = 0.0
+    for k in range(npair):
+        if inc[k]:
+            nc += 1
+            ov = delta[k]
+            ov_sum += ov
+            if ov > ov_max:
+                ov_max = ov
+            en += 0.5 * kn * ov * ov
+            if kt > 0.0:
+                et += (spring[k, 0] ** 2 + spring[k, 1] ** 2) / (2.0 * kt)
+            fsum += np.sqrt(fpair[k, 0] ** 2 + fpair[k, 1] ** 2)
+            cnt[pi[k]] += 1
+            cnt[pj[k]] += 1
+    fp = 0.0
+    for p in range(n):
+        fp += np.sqrt(F[p, 0] ** 2 + F[p, 1] ** 2)
+    ratio = 0.0
+    mean_ov = 0.0
+    if nc > 0:
+        mean_ov = ov_sum / nc
+        if fsum > 0.0:
+            ratio = (fp / n) / (fsum / nc)
+    # rattler removal: a particle's removal lowers its partners' counts; repeat until stable
+    thr = 2 if friction > 0.0 else 3
+    alive = np.ones(n, np.bool_)
+    changed = True
+    while changed:
+        changed = False
+        for p in range(n):
+            if alive[p] and cnt[p] < thr:
+                alive[p] = False
+                changed = True
+                for e in range(csr_start[p], csr_start[p + 1]):
+                    k = csr_ent[e] >> 1
+                    if inc[k]:
+                        q = pj[k] if pi[k] == p else pi[k]
+                        if q != p and alive[q]:
+                            cnt[q] -= 1
+    n_alive = 0
+    nc_alive = 0
+    for p in range(n):
+        if alive[p]:
+            n_alive += 1
+    for k in range(npair):
+        if inc[k] and alive[pi[k]] and alive[pj[k]]:
+            nc_alive += 1
+    z_nr = 0.0
+    if n_alive > 0:
+        z_nr = 2.0 * nc_alive / n_alive
+    return nc, mean_ov, ov_max, en, et, ratio, z_nr

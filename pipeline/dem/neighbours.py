@@ -1,0 +1,389 @@
+"""Verlet neighbour list on a deforming periodic cell: allocate / update, half list.
+
+A pair (i, j, T) is stored with i <= j (i == j only for a distinct self-image, T != 0 and
+T lexicographically positive) and an *unwrapped* integer shift T, invariant when particles wrap:
+
+    d = s_j - s_i + T + img_j - img_i   (reduced branch),   b = H d   (m).
+
+The wrapped-coordinate image shift of the docs (b = x_j + H S - x_i) is S = T + img_j - img_i.
+Pairs are kept sorted by the key (i, j, T) (equivalently (i, j, S): the two differ by a constant
+per (i, j)), so the order in which contact forces are summed is independent of when the list was
+rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in key order
+(entry e = 2 k + role, role 1 when the particle is j), used for a race-free gather of forces.
+
+Rebuild criterion (checked every step in the step loop, see :func:`needs_rebuild`): a pair outside
+the list had |b_ref| >= R + skin (R = r_i + r_j <= 2 r_max); after fluctuation displacements u
+(|u| <= m for every particle, Cartesian, measured with the current cell) and a cell change
+H = H_ref + dH, |b| >= |b_ref| (1 - e) - 2 m with e = ||dH H_ref^-1|| (Frobenius, >= spectral).
+No contact can be missed while 2 m + e (2 r_max + skin) < skin.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .space import face_heights
+
+
+@dataclass
+class NeighbourList:
+    """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
+
+    i, j (cap,) int64; T (cap, 2) int64 unwrapped shifts; spring (cap, 2) N tangential spring
+    (force on j, history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
+    csr_start (N+1,), csr_ent (2 cap,) int64; s_ref, img_ref (N, 2), H_ref (2, 2) positions at the
+    last rebuild; head (bin_capacity,), nxt (N,) cell-list scratch; old_* scratch for the spring merge.
+    """
+    i: np.ndarray
+    j: np.ndarray
+    T: np.ndarray
+    spring: np.ndarray
+    meta: np.ndarray
+    csr_start: np.ndarray
+    csr_ent: np.ndarray
+    s_ref: np.ndarray
+    img_ref: np.ndarray
+    H_ref: np.ndarray
+    head: np.ndarray
+    nxt: np.ndarray
+    old_i: np.ndarray
+    old_j: np.ndarray
+    old_T: np.ndarray
+    old_sp: np.ndarray
+    skin: float
+    r_max: float
+
+    @property
+    def n_pairs(self):
+        return int(self.meta[0])
+
+    @property
+    def overflow(self):
+        return bool(self.meta[1])
+
+    @property
+    def capacity(self):
+        return self.i.shape[0]
+
+    def arrays(self):
+        """The array fields in the order the kernels take them."""
+        return (self.i, self.j, self.T, self.spring, self.meta, self.csr_start, self.csr_ent,
+                self.s_ref, self.img_ref, self.H_ref, self.head, self.nxt,
+                self.old_i, self.old_j, self.old_T, self.old_sp)
+
+    def copy(self):
+        kw = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        return NeighbourList(**kw)
+
+
+def _bin_capacity(H, cutoff):
+    h = face_heights(H)
+    # room for the cell to grow ~2x per axis before bins get coarser (coarser bins stay correct)
+    return int(max(1, 2 * (h[0] / cutoff + 2)) * max(1, 2 * (h[1] / cutoff + 2)))
+
+
+def _empty(n, cap, bcap, skin, r_max):
+    return NeighbourList(
+        i=np.zeros(cap, np.int64), j=np.zeros(cap, np.int64), T=np.zeros((cap, 2), np.int64),
+        spring=np.zeros((cap, 2)), meta=np.zeros(4, np.int64),
+        csr_start=np.zeros(n + 1, np.int64), csr_ent=np.zeros(2 * cap, np.int64),
+        s_ref=np.zeros((n, 2)), img_ref=np.zeros((n, 2), np.int64), H_ref=np.zeros((2, 2)),
+        head=np.zeros(bcap, np.int64), nxt=np.zeros(n, np.int64),
+        old_i=np.zeros(cap, np.int64), old_j=np.zeros(cap, np.int64), old_T=np.zeros((cap, 2), np.int64),
+        old_sp=np.zeros((cap, 2)), skin=float(skin), r_max=float(r_max))
+
+
+def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
+    """Build a neighbour list with room to spare.
+
+    s (N, 2) reduced in [0, 1); img (N, 2) int; radii (N,) m; H (2, 2) m; skin m.
+    history: optional (i, j, T, spring) sorted by key whose springs are carried into the new list.
+    Returns a NeighbourList (overflow False).
+    """
+    s = np.ascontiguousarray(s, dtype=np.float64)
+    img = np.ascontiguousarray(img, dtype=np.int64)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    H = np.ascontiguousarray(H, dtype=np.float64)
+    n = s.shape[0]
+    r_max = float(radii.max())
+    bcap = _bin_capacity(H, 2 * r_max + skin)
+    cap = capacity or max(64, 4 * n)
+    while True:
+        nl = _empty(n, cap, bcap, skin, r_max)
+        if history is not None:
+            hi, hj, hT, hsp = history
+            _load_history(nl, hi, hj, hT, hsp)
+        update(nl, s, img, radii, H)
+        if not nl.overflow:
+            break
+        cap *= 2
+    if capacity is None and nl.n_pairs * 3 // 2 + 64 < cap:
+        # shrink to 1.5x the current need: a compact list is faster to stream
+        cap2 = nl.n_pairs * 3 // 2 + 64
+        hist = (nl.i[:nl.n_pairs].copy(), nl.j[:nl.n_pairs].copy(), nl.T[:nl.n_pairs].copy(),
+                nl.spring[:nl.n_pairs].copy())
+        nl2 = _empty(n, cap2, bcap, skin, r_max)
+        _load_history(nl2, *hist)
+        update(nl2, s, img, radii, H)
+        if not nl2.overflow:
+            nl2.meta[2] = 1
+            return nl2
+    nl.meta[2] = 1
+    return nl
+
+
+def _load_history(nl, hi, hj, hT, hsp):
+    k = len(hi)
+    if k > nl.capacity:
+        raise ValueError("history larger than capacity")
+    nl.i[:k] = hi
+    nl.j[:k] = hj
+    nl.T[:k] = hT
+    nl.spring[:k] = hsp
+    nl.meta[0] = k
+
+
+def grow(nl, s, img, radii, H, factor=2):
+    """A copy of ``nl`` with ``factor`` x the pair capacity (springs carried), rebuilt now."""
+    k = nl.n_pairs
+    hist = (nl.i[:k].copy(), nl.j[:k].copy(), nl.T[:k].copy(), nl.spring[:k].copy())
+    return allocate(s, img, radii, H, nl.skin, capacity=max(64, factor * nl.capacity), history=hist)
+
+
+def update(nl, s, img, radii, H):
+    """Rebuild ``nl`` in place for the current positions; sets nl.meta[1] (overflow) if capacity was short.
+
+    On overflow the pair arrays are invalid: rebuild from a copy with :func:`grow` (or ``allocate``).
+    """
+    rebuild(s, img, radii, H, nl.skin, nl.r_max, *nl.arrays())
+    return nl
+
+
+@njit(cache=True)
+def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
+    """True when the accumulated fluctuation + affine displacement since the last rebuild could
+    close the skin (see module docstring). s, img (N, 2); H, H_ref (2, 2)."""
+    m2 = 0.0
+    for p in range(s.shape[0]):
+        dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
+        dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
+        ux = H[0, 0] * dx + H[0, 1] * dy
+        uy = H[1, 0] * dx + H[1, 1] * dy
+        u2 = ux * ux + uy * uy
+        if u2 > m2:
+            m2 = u2
+    det = H_ref[0, 0] * H_ref[1, 1] - H_ref[0, 1] * H_ref[1, 0]
+    inv_norm = np.sqrt(H_ref[0, 0] ** 2 + H_ref[0, 1] ** 2 + H_ref[1, 0] ** 2 + H_ref[1, 1] ** 2) / abs(det)
+    dh = np.sqrt((H[0, 0] - H_ref[0, 0]) ** 2 + (H[0, 1] - H_ref[0, 1]) ** 2
+                 + (H[1, 0] - H_ref[1, 0]) ** 2 + (H[1, 1] - H_ref[1, 1]) ** 2)
+    return 2.0 * np.sqrt(m2) + dh * inv_norm * (2.0 * r_max + skin) >= skin
+
+
+@njit(cache=True)
+def _key_less(i1, j1, a1, b1, i2, j2, a2, b2):
+    if i1 != i2:
+        return i1 < i2
+    if j1 != j2:
+        return j1 < j2
+    if a1 != a2:
+        return a1 < a2
+    return b1 < b2
+
+
+@njit(cache=True)
+def _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap):
+    """Append pair (i, j, S) if within r_i + r_j + skin; returns the new count (cap + 1 = overflow)."""
+    dx = s[j, 0] + sx - s[i, 0]
+    dy = s[j, 1] + sy - s[i, 1]
+    bx = H[0, 0] * dx + H[0, 1] * dy
+    by = H[1, 0] * dx + H[1, 1] * dy
+    rc = r[i] + r[j] + skin
+    if bx * bx + by * by < rc * rc:
+        if n >= cap:
+            return cap + 1
+        pi[n] = i
+        pj[n] = j
+        # store the wrap-invariant shift T = S - img_j + img_i
+        pT[n, 0] = sx - img[j, 0] + img[i, 0]
+        pT[n, 1] = sy - img[j, 1] + img[i, 1]
+        return n + 1
+    return n
+
+
+@njit(cache=True)
+def _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt):
+    """Candidate pairs sorted by key into pi/pj/pT; returns count or -1 on overflow, and brute flag."""
+    n_part = s.shape[0]
+    cap = pi.shape[0]
+    cut = 2.0 * r_max + skin
+    det = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
+    h0 = det / np.sqrt(H[0, 1] ** 2 + H[1, 1] ** 2)
+    h1 = det / np.sqrt(H[0, 0] ** 2 + H[1, 0] ** 2)
+    nb0 = int(h0 / cut)
+    nb1 = int(h1 / cut)
+    # fewer bins than the capacity allows are always valid (bins only get wider)
+    while nb0 * nb1 > head.shape[0]:
+        if nb0 >= nb1:
+            nb0 -= 1
+        else:
+            nb1 -= 1
+    n = 0
+    if nb0 < 3 or nb1 < 3:
+        # small cell: all pairs and all images that can reach the cutoff, already in key order
+        k0 = int(np.ceil(cut / h0)) + 1
+        k1 = int(np.ceil(cut / h1)) + 1
+        for i in range(n_part):
+            for j in range(i, n_part):
+                for sx in range(-k0, k0 + 1):
+                    for sy in range(-k1, k1 + 1):
+                        if j == i and (sx < 0 or (sx == 0 and sy <= 0)):
+                            continue
+                        n = _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap)
+                        if n > cap:
+                            return -1, 1
+        return n, 1
+    for b in range(nb0 * nb1):
+        head[b] = -1
+    for p in range(n_part - 1, -1, -1):
+        b0 = min(int(s[p, 0] * nb0), nb0 - 1)
+        b1 = min(int(s[p, 1] * nb1), nb1 - 1)
+        b = b0 * nb1 + b1
+        nxt[p] = head[b]
+        head[b] = p
+    for i in range(n_part):
+        start = n
+        b0 = min(int(s[i, 0] * nb0), nb0 - 1)
+        b1 = min(int(s[i, 1] * nb1), nb1 - 1)
+        for d0 in range(-1, 2):
+            c0 = b0 + d0
+            sx = 0
+            if c0 < 0:
+                c0 += nb0
+                sx = -1
+            elif c0 >= nb0:
+                c0 -= nb0
+                sx = 1
+            for d1 in range(-1, 2):
+                c1 = b1 + d1
+                sy = 0
+                if c1 < 0:
+                    c1 += nb1
+                    sy = -1
+                elif c1 >= nb1:
+                    c1 -= nb1
+                    sy = 1
+                j = head[c0 * nb1 + c1]
+                while j >= 0:
+                    if j > i:
+                        n = _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap)
+                        if n > cap:
+                            return -1, 0
+                    j = nxt[j]
+        # insertion sort of this particle's segment by (j, T): a few entries each
+        for a in range(start + 1, n):
+            tj = pj[a]
+            t0 = pT[a, 0]
+            t1 = pT[a, 1]
+            c = a - 1
+            while c >= start and _key_less(i, tj, t0, t1, i, pj[c], pT[c, 0], pT[c, 1]):
+                pj[c + 1] = pj[c]
+                pT[c + 1, 0] = pT[c, 0]
+                pT[c + 1, 1] = pT[c, 1]
+                c -= 1
+            pj[c + 1] = tj
+            pT[c + 1, 0] = t0
+            pT[c + 1, 1] = t1
+    return n, 0
+
+
+@njit(cache=True)
+def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
+            s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
+    """Rebuild the list in place (no allocation). Springs of pairs present before and after are kept
+    (matched by key); new pairs start with zero spring. Returns True on overflow (list invalid)."""
+    n_old = meta[0]
+    # keep the history of pairs with a nonzero spring; they are sorted by key already
+    m = 0
+    for k in range(n_old):
+        if spring[k, 0] != 0.0 or spring[k, 1] != 0.0:
+            old_i[m] = pi[k]
+            old_j[m] = pj[k]
+            old_T[m, 0] = pT[k, 0]
+            old_T[m, 1] = pT[k, 1]
+            old_sp[m, 0] = spring[k, 0]
+            old_sp[m, 1] = spring[k, 1]
+            m += 1
+    n, brute = _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt)
+    if n < 0:
+        # pair arrays are now partly overwritten: caller must grow from a copy taken before the rebuild
+        meta[1] = 1
+        return True
+    meta[0] = n
+    meta[1] = 0
+    meta[2] += 1
+    meta[3] = brute
+    # merge springs by key (two sorted sequences)
+    a = 0
+    for k in range(n):
+        spring[k, 0] = 0.0
+        spring[k, 1] = 0.0
+        while a < m and _key_less(old_i[a], old_j[a], old_T[a, 0], old_T[a, 1], pi[k], pj[k], pT[k, 0], pT[k, 1]):
+            a += 1
+        if a < m and old_i[a] == pi[k] and old_j[a] == pj[k] and old_T[a, 0] == pT[k, 0] and old_T[a, 1] == pT[k, 1]:
+            spring[k, 0] = old_sp[a, 0]
+            spring[k, 1] = old_sp[a, 1]
+            a += 1
+    # CSR of pairs per particle, in key order (gather order)
+    n_part = s.shape[0]
+    for p in range(n_part + 1):
+        csr_start[p] = 0
+    for k in range(n):
+        csr_start[pi[k] + 1] += 1
+        csr_start[pj[k] + 1] += 1
+    for p in range(n_part):
+        csr_start[p + 1] += csr_start[p]
+    for p in range(n_part):
+        nxt[p] = csr_start[p]
+    for k in range(n):
+        csr_ent[nxt[pi[k]]] = 2 * k
+        nxt[pi[k]] += 1
+        csr_ent[nxt[pj[k]]] = 2 * k + 1
+        nxt[pj[k]] += 1
+    for p in range(n_part):
+        s_ref[p, 0] = s[p, 0]
+        s_ref[p, 1] = s[p, 1]
+        img_ref[p, 0] = img[p, 0]
+        img_ref[p, 1] = img[p, 1]
+    for a0 in range(2):
+        for a1 in range(2):
+            H_ref[a0, a1] = H[a0, a1]
+    return False
+
+
+def brute_force_pairs(s, img, radii, H, skin):
+    """Reference: set of (i, j, T0, T1) within r_i + r_j + skin, all images, pure numpy.
+
+    Same half-list convention as the kernels (i < j, or i == j with T lexicographically > 0).
+    """
+    s = np.asarray(s, float)
+    img = np.asarray(img, np.int64)
+    r = np.asarray(radii, float)
+    n = len(s)
+    h = face_heights(H)
+    cut = 2 * r.max() + skin
+    k0 = int(np.ceil(cut / h[0])) + 1
+    k1 = int(np.ceil(cut / h[1])) + 1
+    out = set()
+    for sx in range(-k0, k0 + 1):
+        for sy in range(-k1, k1 + 1):
+            d = s[None, :, :] + np.array([sx, sy]) - s[:, None, :]
+            b = d @ np.asarray(H).T
+            dist = np.sqrt((b ** 2).sum(-1))
+            ok = dist < (r[:, None] + r[None, :] + skin)
+            for i, j in zip(*np.nonzero(ok)):
+                if j < i or (j == i and (sx < 0 or (sx == 0 and sy <= 0))):
+                    continue
+                T0 = sx - img[j, 0] + img[i, 0]
+                T1 = sy - img[j, 1] + img[i, 1]
+                out.add((int(i), int(j), int(T0), int(T1)))
+    return out

@@ -1,0 +1,417 @@
+"""Python-facing DEM simulation of discs in a deforming periodic cell (arrays in, arrays out)."""
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import integrate as _int
+from .contact import (ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
+                      E_VISC_T, E_WORK, N_ENERGY, OK, pair_forces)
+from .measure import contact_stats, stress as _stress
+from .neighbours import allocate, grow
+from .space import to_cartesian, to_reduced, wrap
+from .stability import InstabilityError, critical_time_step, disc_masses
+
+
+@dataclass(frozen=True)
+class ContactLaw:
+    """Linear contact law (see contact.py). kn, kt N/m; friction mu >= 0; dashpots as fractions of
+    critical damping; local_damping = Cundall coefficient alpha in [0, 1)."""
+    kn: float
+    kt: float
+    friction: float
+    normal_damping: float = 0.0
+    tangential_damping: float = 0.0
+    local_damping: float = 0.0
+
+    def __post_init__(self):
+        if self.kn <= 0 or self.kt < 0 or self.friction < 0:
+            raise ValueError("need kn > 0, kt >= 0, friction >= 0")
+        if self.friction > 0 and self.kt <= 0:
+            raise ValueError("friction > 0 needs kt > 0")
+        if self.normal_damping < 0 or self.tangential_damping < 0:
+            raise ValueError("damping fractions must be >= 0")
+        if not 0.0 <= self.local_damping < 1.0:
+            raise ValueError("local_damping must be in [0, 1)")
+
+    def as_array(self):
+        return np.array([self.kn, self.kt, self.friction, self.normal_damping, self.tangential_damping,
+                         self.local_damping], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CellControl:
+    """Per-axis cell control (axis 0 = x, 1 = y), compression-positive.
+
+    "strain": Hdot_aa = -strain_rate_a * H0_aa (engineering rate, H0 = reference cell, see Simulation.run).
+    "stress": Hdot_aa / H_aa = clip(servo_gain (sigma_aa - target_a) / (kn / thickness) / dt, +-max_strain_rate).
+    """
+    mode: tuple
+    strain_rate: tuple = (0.0, 0.0)
+    target_stress: tuple = (0.0, 0.0)
+    servo_gain: float = 1e-3
+    max_strain_rate: float = 1.0
+
+    def __post_init__(self):
+        if len(self.mode) != 2 or any(m not in ("strain", "stress") for m in self.mode):
+            raise ValueError("mode must be a pair of 'strain' / 'stress'")
+
+    def signature(self):
+        """Float array identifying the control (used to keep the strain reference cell across runs)."""
+        return np.array([0.0 if m == "strain" else 1.0 for m in self.mode] + list(map(float, self.strain_rate))
+                        + list(map(float, self.target_stress)) + [float(self.servo_gain),
+                                                                  float(self.max_strain_rate)])
+
+
+_ENERGY_KEYS = {"boundary_work": E_WORK, "friction_dissipation": E_FRICTION,
+                "viscous_dissipation_normal": E_VISC_N, "viscous_dissipation_tangential": E_VISC_T,
+                "local_damping_dissipation": E_LOCAL}
+
+_OVERLAP_FRACTION = 0.5  # overlap beyond this fraction of the smaller radius = instability
+_JUMP_FRACTION = 0.5     # a disc moving more than this fraction of its radius in one step = instability
+
+
+class Simulation:
+    """Discs in a periodic cell with linear spring contacts; leapfrog time integration (integrate.py)."""
+
+    def __init__(self, positions, radii, cell, *, density, thickness, law, dt, skin=None,
+                 velocities=None, spins=None, cell_rate=None, contacts=None, images=None, track_energy=True):
+        """positions (N,2) Cartesian m (wrapped into the cell on entry); radii (N,) m; cell (2,2) m
+        (columns = cell vectors); velocities (N,2) m/s fluctuation (relative to the affine field);
+        spins (N,) rad/s; cell_rate (2,2) m/s (informational: the control sets it every step);
+        images (N,2) int image counters of the given positions (default 0; wrapping on entry adds to them);
+        contacts: optional dict with 'i','j' (K,) int, 'shift' (K,2) int (b = x_j + H shift - x_i for the
+        positions as given), 'spring' (K,2) N (tangential force on j) to restore tangential history."""
+        H = np.array(cell, dtype=np.float64).reshape(2, 2)
+        x = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        s, wr = wrap(to_reduced(x, H))
+        img0 = np.zeros_like(wr) if images is None else np.asarray(images, np.int64).reshape(-1, 2)
+        hist = None
+        if contacts is not None:
+            ci = np.asarray(contacts["i"], np.int64)
+            cj = np.asarray(contacts["j"], np.int64)
+            # unwrapped shift T = S - img_j + img_i; the wrap on entry cancels out
+            T = np.asarray(contacts["shift"], np.int64).reshape(-1, 2) - img0[cj] + img0[ci]
+            hist = (ci, cj, T, np.asarray(contacts["spring"], np.float64).reshape(-1, 2))
+        self._setup(s, img0 + wr, radii, H, velocities, spins, cell_rate, hist, None, density, thickness,
+                    law, dt, skin, track_energy)
+
+    # ------------------------------------------------------------------ setup
+    def _setup(self, s, img, radii, H, velocities, spins, cell_rate, hist, M, density, thickness, law, dt,
+               skin, track_energy):
+        n = s.shape[0]
+        self._r = np.ascontiguousarray(radii, dtype=np.float64).reshape(n)
+        if np.any(self._r <= 0):
+            raise ValueError("radii must be positive")
+        self.density = float(density)
+        self.thickness = float(thickness)
+        self.dt = float(dt)
+        self.track_energy = bool(track_energy)
+        self._m = disc_masses(self._r, density, thickness)
+        self._I = 0.5 * self._m * self._r ** 2
+        self._inv_m = 1.0 / self._m
+        self._inv_I = 1.0 / self._I
+        self._s = np.ascontiguousarray(s, dtype=np.float64)
+        self._img = np.ascontiguousarray(img, dtype=np.int64)
+        self._v = np.zeros((n, 2)) if velocities is None else np.array(velocities, np.float64).reshape(n, 2)
+        self._w = np.zeros(n) if spins is None else np.array(spins, np.float64).reshape(n)
+        self._H = np.ascontiguousarray(H, dtype=np.float64)
+        self._Hdot = np.zeros((2, 2)) if cell_rate is None else np.array(cell_rate, np.float64).reshape(2, 2)
+        self._H0 = self._H.copy()
+        self._ctrl_sig = None
+        self._energy = np.zeros(N_ENERGY)
+        self._F = np.zeros((n, 2))
+        self._tq = np.zeros(n)
+        self._out = np.zeros(4, np.int64)
+        self.step = 0
+        self._time_origin = 0.0
+        self._step_origin = 0
+        self.d50 = 2.0 * float(np.median(self._r))
+        self.skin = 0.1 * self.d50 if skin is None else float(skin)
+        self.converged = False
+        if hist is not None:
+            hist = self._sorted_history(*hist)
+        self._nl = allocate(self._s, self._img, self._r, self._H, self.skin, history=hist)
+        self._alloc_pair_work()
+        self._law = law
+        self._law_arr = law.as_array()
+        M_static = self._static_forces()
+        self._M = M_static if M is None else np.array(M, np.float64).reshape(2, 2)
+
+    @staticmethod
+    def _sorted_history(ci, cj, T, sp):
+        ci, cj, T, sp = ci.copy(), cj.copy(), T.copy(), sp.copy()
+        swap = (ci > cj) | ((ci == cj) & ((T[:, 0] < 0) | ((T[:, 0] == 0) & (T[:, 1] < 0))))
+        ci[swap], cj[swap] = cj[swap], ci[swap].copy()
+        T[swap] = -T[swap]
+        sp[swap] = -sp[swap]  # force on the new j is minus the force on the old j
+        order = np.lexsort((T[:, 1], T[:, 0], cj, ci))
+        return ci[order], cj[order], T[order], sp[order]
+
+    def _alloc_pair_work(self):
+        cap = self._nl.capacity
+        self._fpair = np.zeros((cap, 2))
+        self._tcp = np.zeros(cap)
+        self._delta = np.zeros(cap)
+        self._fn = np.zeros(cap)
+        self._inc = np.zeros(cap, np.uint8)
+
+    def _static_forces(self):
+        """Forces of the current configuration with the stored springs (no increments, no dashpots)."""
+        nl = self._nl
+        M = np.zeros((2, 2))
+        la = self._law_arr
+        pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
+                    self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
+                    la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, M, self._energy)
+        _int.gather(nl.csr_start, nl.csr_ent, self._inc, self._fpair, self._tcp, self._r, self._F, self._tq)
+        return M
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_particles(self):
+        return self._s.shape[0]
+
+    @property
+    def time(self):
+        return self._time_origin + (self.step - self._step_origin) * self.dt
+
+    @property
+    def cell(self):
+        return self._H.copy()
+
+    @property
+    def law(self):
+        return self._law
+
+    @law.setter
+    def law(self, law):
+        self.set_law(law)
+
+    def set_law(self, law):
+        """Switch the contact law. Switching friction off drops the tangential springs (their elastic
+        energy is booked as friction dissipation so that the energy balance still closes)."""
+        if law.friction == 0.0 and self._law.friction > 0.0:
+            nl = self._nl
+            k = nl.n_pairs
+            if self._law.kt > 0:
+                self._energy[E_FRICTION] += float(np.sum(nl.spring[:k] ** 2)) / (2.0 * self._law.kt)
+            nl.spring[:] = 0.0
+        self._law = law
+        self._law_arr = law.as_array()
+
+    @property
+    def reference_cell(self):
+        """H0 of the strain control (cell at the start of the first run with the current control)."""
+        return self._H0.copy()
+
+    def reset_reference(self):
+        """Make the current cell the strain-control reference H0 now."""
+        self._H0 = self._H.copy()
+
+    def critical_time_step(self):
+        """critical_time_step() for this assembly and law (kt counted only with friction)."""
+        kt = self._law.kt if self._law.friction > 0 else 0.0
+        return critical_time_step(self._r, self.density, self.thickness, self._law.kn, kt)
+
+    # ------------------------------------------------------------------ running
+    def _snapshot(self):
+        return dict(s=self._s.copy(), img=self._img.copy(), v=self._v.copy(), w=self._w.copy(),
+                    H=self._H.copy(), Hdot=self._Hdot.copy(), M=self._M.copy(), energy=self._energy.copy(),
+                    F=self._F.copy(), tq=self._tq.copy(), nl=self._nl.copy(), fpair=self._fpair.copy(),
+                    tcp=self._tcp.copy(), delta=self._delta.copy(), fn=self._fn.copy(), inc=self._inc.copy())
+
+    def _restore(self, b):
+        for k in ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair", "tcp", "delta", "fn",
+                  "inc"):
+            setattr(self, "_" + k, b[k].copy())
+        self._nl = b["nl"].copy()
+
+    def _ctrl_array(self, control):
+        sig = control.signature()
+        if self._ctrl_sig is None or not np.array_equal(sig, self._ctrl_sig):
+            self._H0 = self._H.copy()
+            self._ctrl_sig = sig
+        c = np.zeros(_int.N_CTRL)
+        c[_int.C_MODE0:_int.C_MODE1 + 1] = sig[0:2]
+        c[_int.C_RATE0:_int.C_RATE1 + 1] = sig[2:4]
+        c[_int.C_TARGET0:_int.C_TARGET1 + 1] = sig[4:6]
+        c[_int.C_GAIN] = sig[6]
+        c[_int.C_MAXRATE] = sig[7]
+        c[_int.C_THICK] = self.thickness
+        return c
+
+    def _block(self, n, ctrl):
+        backup = self._snapshot()
+        while True:
+            out = self._out
+            out[:] = 0
+            nl = self._nl
+            la = self._law_arr
+            _int.run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
+                           self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(), self._fpair, self._tcp,
+                           self._delta, self._fn, self._inc, la, ctrl, bool(la[2] > 0), self.track_energy,
+                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out)
+            code = int(out[0])
+            if code == OK:
+                break
+            at = self.step + int(out[1]) + 1
+            idx = int(out[2])
+            self._restore(backup)
+            if code == ERR_OVERFLOW:
+                # results do not depend on when the list is rebuilt: redo the block with a bigger list
+                self._nl = grow(self._nl, self._s, self._img, self._r, self._H)
+                self._alloc_pair_work()
+                self._static_forces()
+                backup = self._snapshot()
+                continue
+            raise self._instability(code, at, idx, nl)
+        self.step += n
+
+    def _instability(self, code, step, idx, nl):
+        dtc = self.critical_time_step()
+        hint = (f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
+                + ("" if self.dt > 0.8 * dtc else "; check the loading/servo rate and initial overlaps"))
+        if code == ERR_OVERLAP:
+            i, j = int(nl.i[idx]), int(nl.j[idx])
+            msg = (f"step {step}: contact {idx} (discs {i}, {j}) overlap exceeded {_OVERLAP_FRACTION} x the "
+                   f"smaller radius; {hint}")
+            return InstabilityError(msg, step=step, cause="overlap", contact=idx, particle=i)
+        cause = "non-finite" if code == ERR_NONFINITE else "jump"
+        what = ("non-finite velocity or spin" if code == ERR_NONFINITE else
+                f"moved more than {_JUMP_FRACTION} x its radius in one step")
+        msg = f"step {step}: disc {idx} {what}; {hint}"
+        return InstabilityError(msg, step=step, cause=cause, particle=idx)
+
+    def run(self, n_steps, control, *, record_every, progress=None):
+        """Advance n_steps in blocks of record_every steps (one numba call per block); returns records
+        (T = number of blocks; the last block may be shorter) with the keys of :meth:`measure`
+        (scalars -> (T,), 'stress'/'cell' -> (T, 2, 2)).
+
+        The strain-control reference H0 is the cell at the start of the first run with this control:
+        consecutive runs with an equal CellControl (also across state()/from_state()) continue with
+        the same H0, so run(a); run(b) == run(a + b). Raises InstabilityError (state is rolled back to
+        the start of the failing block)."""
+        n_steps = int(n_steps)
+        record_every = int(record_every)
+        if record_every <= 0:
+            raise ValueError("record_every must be positive")
+        ctrl = self._ctrl_array(control)
+        recs = []
+        done = 0
+        while done < n_steps:
+            n = min(record_every, n_steps - done)
+            self._block(n, ctrl)
+            done += n
+            recs.append(self.measure())
+            if progress is not None:
+                progress(done, n_steps)
+        return _stack(recs)
+
+    def run_until(self, control, *, done, check_every, max_steps, progress=None):
+        """Run blocks of check_every steps until done(measures) is True at a check point or max_steps
+        steps were taken; returns the records and sets self.converged."""
+        ctrl = self._ctrl_array(control)
+        recs = []
+        steps = 0
+        self.converged = False
+        while steps < max_steps:
+            n = min(int(check_every), int(max_steps) - steps)
+            self._block(n, ctrl)
+            steps += n
+            m = self.measure()
+            recs.append(m)
+            if progress is not None:
+                progress(steps, max_steps)
+            if done(m):
+                self.converged = True
+                break
+        return _stack(recs)
+
+    # ------------------------------------------------------------------ measuring
+    def measure(self):
+        """Current measures: stress (2,2) Pa compression-positive (contact part only), coordination
+        Z = 2 Nc / N, coordination_no_rattlers, unbalanced_force_ratio, kinetic_energy (fluctuation),
+        rotational_kinetic_energy, mean_overlap, max_overlap (m), n_contacts, void_ratio
+        ((A_cell - A_solid)/A_solid, overlaps not subtracted), inertial_number (|Hdot_yy / H_yy| d50
+        sqrt(rho / p), p = (s11 + s22)/2), step, time, cell, and with track_energy the cumulative energy
+        counters (J) and the current elastic energies elastic_normal, elastic_tangential."""
+        nl = self._nl
+        la = self._law_arr
+        nc, mov, xov, en, et, ratio, znr = contact_stats(nl.meta[0], nl.i, nl.j, self._inc, self._delta,
+                                                         self._fpair, nl.spring, self._F, la[0], la[1], la[2],
+                                                         nl.csr_start, nl.csr_ent)
+        sig = _stress(self._M, self._H, self.thickness)
+        area = abs(np.linalg.det(self._H))
+        solid = float(np.sum(np.pi * self._r ** 2))
+        p = 0.5 * (sig[0, 0] + sig[1, 1])
+        rate = self._Hdot[1, 1] / self._H[1, 1]
+        out = dict(step=self.step, time=self.time, cell=self._H.copy(), stress=sig,
+                   kinetic_energy=0.5 * float(np.sum(self._m * (self._v ** 2).sum(1))),
+                   rotational_kinetic_energy=0.5 * float(np.sum(self._I * self._w ** 2)),
+                   unbalanced_force_ratio=ratio, coordination=2.0 * nc / self.n_particles,
+                   coordination_no_rattlers=znr, n_contacts=nc, mean_overlap=mov, max_overlap=xov,
+                   void_ratio=(area - solid) / solid,
+                   inertial_number=(abs(rate) * self.d50 * np.sqrt(self.density / p)) if p > 0 else float("nan"))
+        if self.track_energy:
+            out["elastic_normal"] = en
+            out["elastic_tangential"] = et
+            for k, idx in _ENERGY_KEYS.items():
+                out[k] = float(self._energy[idx])
+        return out
+
+    # ------------------------------------------------------------------ state
+    def state(self):
+        """Full state for an exact restart (see from_state). Contacts: pairs with overlap > 0 or a
+        nonzero spring; contact_shift S is for the wrapped positions (b = x_j + H S - x_i)."""
+        nl = self._nl
+        k = nl.n_pairs
+        sp = nl.spring[:k]
+        keep = (self._inc[:k] > 0) | (sp[:, 0] != 0) | (sp[:, 1] != 0)
+        ci, cj = nl.i[:k][keep], nl.j[:k][keep]
+        S = nl.T[:k][keep] + self._img[cj] - self._img[ci]
+        st = dict(positions=to_cartesian(self._s, self._H), reduced=self._s.copy(), images=self._img.copy(),
+                  velocities=self._v.copy(), spins=self._w.copy(), radii=self._r.copy(), cell=self._H.copy(),
+                  cell_rate=self._Hdot.copy(), contact_moment=self._M.copy(), reference_cell=self._H0.copy(),
+                  control_signature=(np.zeros(0) if self._ctrl_sig is None else self._ctrl_sig.copy()),
+                  contact_i=ci.copy(), contact_j=cj.copy(), contact_shift=S.astype(np.int64),
+                  contact_spring=sp[keep].copy(),
+                  contact_normal_force=np.where(self._inc[:k][keep] > 0, self._fn[:k][keep], 0.0),
+                  energy=self._energy.copy(), step=np.array(self.step, np.int64),
+                  time=np.array(self.time), time_origin=np.array(self._time_origin),
+                  step_origin=np.array(self._step_origin, np.int64))
+        for key, idx in _ENERGY_KEYS.items():
+            st[key] = np.array(self._energy[idx])
+        return st
+
+    @classmethod
+    def from_state(cls, state, *, density, thickness, law, dt, skin=None, track_energy=True):
+        """Rebuild a Simulation from state(): reduced coordinates, images, springs and the servo state
+        (contact_moment, reference cell, control signature) are taken as stored, so continuing gives
+        bit-identical results (for the same dt, law and control)."""
+        self = cls.__new__(cls)
+        img = np.asarray(state["images"], np.int64)
+        ci = np.asarray(state["contact_i"], np.int64)
+        cj = np.asarray(state["contact_j"], np.int64)
+        T = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2) - img[cj] + img[ci]
+        hist = (ci, cj, T, np.asarray(state["contact_spring"], np.float64).reshape(-1, 2))
+        self._setup(np.array(state["reduced"], np.float64), img.copy(), state["radii"], np.array(state["cell"]),
+                    state["velocities"], state["spins"], state["cell_rate"], hist, state["contact_moment"],
+                    density, thickness, law, dt, skin, track_energy)
+        self._H0 = np.array(state["reference_cell"], np.float64)
+        sig = np.asarray(state["control_signature"], np.float64)
+        self._ctrl_sig = sig.copy() if sig.size else None
+        if "energy" in state:
+            self._energy = np.array(state["energy"], np.float64)
+        else:
+            for key, idx in _ENERGY_KEYS.items():
+                self._energy[idx] = float(state[key])
+        self.step = int(state["step"])
+        self._time_origin = float(state.get("time_origin", state["time"]))
+        self._step_origin = int(state.get("step_origin", state["step"]))
+        return self
+
+
+def _stack(recs):
+    if not recs:
+        return {}
+    return {k: np.array([r[k] for r in recs]) for k in recs[0]}

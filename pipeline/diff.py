@@ -1,0 +1,73 @@
+"""Compare two artefacts variable by variable and attribute by attribute."""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from pipeline.artefacts import ArtefactError
+
+
+def _open(path) -> xr.Dataset:
+    try:
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            return ds.load()
+    except FileNotFoundError:
+        raise ArtefactError(f"no such artefact: {path}") from None
+    except Exception as exc:
+        raise ArtefactError(f"{path} is unreadable ({type(exc).__name__}: {exc})") from None
+
+
+def diff_datasets(a: xr.Dataset, b: xr.Dataset, rtol: float = 0.0, atol: float = 0.0,
+                  ignore_attrs: tuple[str, ...] = ()) -> list[str]:
+    """Differences beyond |a - b| <= atol + rtol |b| (NaN equal to NaN); [] if none."""
+    out: list[str] = []
+    for k in sorted(set(a.attrs) | set(b.attrs)):
+        if k in ignore_attrs:
+            continue
+        va, vb = a.attrs.get(k, "<absent>"), b.attrs.get(k, "<absent>")
+        if not _attr_equal(va, vb):
+            out.append(f"attribute {k}: {_short(va)} != {_short(vb)}")
+    names_a = set(a.variables)
+    names_b = set(b.variables)
+    for n in sorted(names_a - names_b):
+        out.append(f"variable {n}: only in the first")
+    for n in sorted(names_b - names_a):
+        out.append(f"variable {n}: only in the second")
+    for n in sorted(names_a & names_b):
+        va, vb = a.variables[n], b.variables[n]
+        if va.dims != vb.dims or va.shape != vb.shape:
+            out.append(f"variable {n}: dims {va.dims}{va.shape} != {vb.dims}{vb.shape}")
+            continue
+        for k in sorted(set(va.attrs) | set(vb.attrs)):
+            if not _attr_equal(va.attrs.get(k), vb.attrs.get(k)):
+                out.append(f"variable {n} attribute {k}: {_short(va.attrs.get(k))} != {_short(vb.attrs.get(k))}")
+        x, y = np.asarray(va.values), np.asarray(vb.values)
+        if x.dtype.kind in "fc" or y.dtype.kind in "fc":
+            x64, y64 = x.astype(np.float64), y.astype(np.float64)
+            both_nan = np.isnan(x64) & np.isnan(y64)
+            err = np.where(both_nan, 0.0, np.abs(x64 - y64))
+            bad = ~(err <= atol + rtol * np.abs(y64))
+            if bad.any():
+                idx = np.unravel_index(np.nanargmax(np.where(bad, err, -1.0)), err.shape) if err.ndim else ()
+                scale = np.maximum(np.abs(y64), np.finfo(float).tiny)
+                out.append(f"variable {n}: {int(bad.sum())} of {x.size} values differ; max abs {np.nanmax(err):.3g}"
+                           f" (at {tuple(int(i) for i in idx)}), max rel {np.nanmax(err / scale):.3g}")
+        elif not np.array_equal(x, y):
+            out.append(f"variable {n}: {int(np.sum(x != y))} of {x.size} values differ")
+    return out
+
+
+def _attr_equal(x, y) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(x), np.asarray(y)))
+    except Exception:
+        return x == y
+
+
+def _short(v, n: int = 80) -> str:
+    s = repr(v)
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def diff_files(path_a, path_b, rtol: float = 0.0, atol: float = 0.0) -> list[str]:
+    return diff_datasets(_open(path_a), _open(path_b), rtol, atol)

@@ -1,0 +1,100 @@
+"""Particle-size grading that honours all of the paper's size facts at once.
+
+The paper states d in [0.5, 1.5] d50 and Cu = d60/d10 = 1.69.  A diameter distribution
+uniform by number gives Cu = 1.83 by number and 1.66 by disc area (the mass of a 2D disc),
+so neither reading is met exactly by a uniform law.  Our reading (stated in every artefact):
+
+* d50 is the *number* median ("the median particle diameter");
+* Cu is read from the *mass* grading curve, i.e. weighted by disc area (how a sieve curve
+  is read), unless the config asks for ``number``.
+
+The family: diameters d = d50 (d_min_ratio + (d_max_ratio - d_min_ratio) X) with
+X ~ Beta(a, a).  For a symmetric range around 1 (0.5 .. 1.5) the number median is exactly
+d50 for every a; a = 1 is the uniform law, a < 1 spreads the sizes (Cu rises), a > 1
+narrows them.  The shape a is fitted by root finding so that Cu holds under the chosen
+weighting.  Diameters are drawn as the N quantiles k/(N-1) of the fitted law (stratified,
+so the sample's d_min, d_max and median are exact and its Cu sits on the target) and then
+shuffled with the seed; positions carry the randomness of the packing.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize, stats
+
+#: Shape bounds searched by the fit: Beta(a, a) with a in this range.
+_SHAPE_BOUNDS = (0.02, 200.0)
+
+
+def grading_percentile(diameters: np.ndarray, percent: float, weighting: str) -> float:
+    """Diameter below which ``percent`` % of the sample lies, by number or by disc area.
+
+    diameters (N,) m; weighting "number" or "area" (disc area ~ mass of a 2D disc).
+    Linear interpolation on the cumulative curve evaluated at each sorted diameter.
+    """
+    d = np.sort(np.asarray(diameters, dtype=np.float64))
+    w = np.ones_like(d) if weighting == "number" else d * d
+    cum = np.cumsum(w)
+    # midpoint rule: each particle's weight is centred on its diameter, so the curve is symmetric
+    frac = (cum - 0.5 * w) / cum[-1]
+    return float(np.interp(percent / 100.0, frac, d))
+
+
+def grading_summary(diameters: np.ndarray) -> dict[str, float]:
+    """d10, d50, d60, Cu under number and area weighting, and d_min, d_max (all m or 1)."""
+    out: dict[str, float] = {"d_min": float(np.min(diameters)), "d_max": float(np.max(diameters))}
+    for weighting in ("number", "area"):
+        d10, d50, d60 = (grading_percentile(diameters, p, weighting) for p in (10, 50, 60))
+        out[f"d10_{weighting}"] = d10
+        out[f"d50_{weighting}"] = d50
+        out[f"d60_{weighting}"] = d60
+        out[f"cu_{weighting}"] = d60 / d10
+    return out
+
+
+@dataclass(frozen=True)
+class Grading:
+    """A fitted Beta(a, a) grading on [d_min_ratio, d_max_ratio] * d50."""
+
+    d50: float
+    d_min_ratio: float
+    d_max_ratio: float
+    shape: float
+
+    def quantile(self, q: np.ndarray) -> np.ndarray:
+        """Diameters (m) at number fractions q in [0, 1]."""
+        x = stats.beta.ppf(q, self.shape, self.shape)
+        return self.d50 * (self.d_min_ratio + (self.d_max_ratio - self.d_min_ratio) * x)
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """N diameters (m): the stratified quantiles k/(N-1), shuffled by ``rng``."""
+        d = self.quantile(np.linspace(0.0, 1.0, n))
+        return rng.permutation(d)
+
+
+def _cu_of_shape(shape: float, d_min_ratio: float, d_max_ratio: float, weighting: str,
+                 n_eval: int = 4001) -> float:
+    g = Grading(1.0, d_min_ratio, d_max_ratio, shape)
+    return grading_summary(g.quantile(np.linspace(0.0, 1.0, n_eval)))[f"cu_{weighting}"]
+
+
+def achievable_cu(d_min_ratio: float, d_max_ratio: float, weighting: str) -> tuple[float, float]:
+    """Range of Cu that the Beta family can produce on this size range and weighting."""
+    lo = _cu_of_shape(_SHAPE_BOUNDS[1], d_min_ratio, d_max_ratio, weighting)
+    hi = _cu_of_shape(_SHAPE_BOUNDS[0], d_min_ratio, d_max_ratio, weighting)
+    return lo, hi
+
+
+def fit_grading(d50: float, d_min_ratio: float, d_max_ratio: float, cu: float,
+                weighting: str) -> Grading:
+    """Fit the Beta shape so that Cu = d60/d10 under ``weighting``; raises ValueError if impossible."""
+    lo, hi = achievable_cu(d_min_ratio, d_max_ratio, weighting)
+    if not lo < cu < hi:
+        raise ValueError(
+            f"uniformity coefficient {cu} cannot be produced with sizes "
+            f"{d_min_ratio}..{d_max_ratio} d50 ({weighting} weighting): valid range is "
+            f"{lo:.3f} < Cu < {hi:.3f}")
+    f = lambda loga: _cu_of_shape(float(np.exp(loga)), d_min_ratio, d_max_ratio, weighting) - cu  # noqa: E731
+    loga = optimize.brentq(f, np.log(_SHAPE_BOUNDS[0]), np.log(_SHAPE_BOUNDS[1]), xtol=1e-10)
+    return Grading(d50, d_min_ratio, d_max_ratio, float(np.exp(loga)))

@@ -1,0 +1,235 @@
+"""The stage graph: declarations, cache keys, freshness and the order stages run in.
+
+A stage is declared once (``stages/__init__.py``): its name, the config sections it reads,
+its upstream stages, the dotted path of its pure ``compute(config, inputs) -> StageOutput``
+and the source files it depends on.  Its cache key hashes exactly those config sections,
+the upstream artefacts' content hashes and those files.  The same declaration generates
+``dvc.yaml``.
+
+Run order for one stage (``Runner.run``):
+  1. make every upstream stage fresh, in graph order;
+  2. if the stamp's key equals the current key and the artefact's hash matches, skip;
+  3. read upstream artefacts (hash-checked), call ``compute``;
+  4. write the artefact atomically, then extra files, then metrics, then the stamp last,
+     so a crash at any point leaves the stage stale, never falsely fresh.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import xarray as xr
+
+from pipeline import __version__
+from pipeline.artefacts import (ArtefactError, atomic_write_bytes, atomic_write_json, read_artefact,
+                                sha256_file, write_artefact)
+from pipeline.config import PipelineConfig
+
+#: Repository root: every declared code path is relative to it.
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class StageOutput:
+    """What a stage's compute returns: one dataset, small metrics, optional extra files."""
+
+    dataset: xr.Dataset
+    metrics: dict[str, Any]
+    files: dict[str, bytes] = field(default_factory=dict)  # relative to the stage's extra folder
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    description: str
+    sections: tuple[str, ...]
+    inputs: tuple[str, ...]
+    compute: str                      # "module:function"
+    code: tuple[str, ...]             # repo-relative files or folders (all *.py inside)
+    extra_folder: str | None = None   # e.g. "figures": files returned by compute land here
+
+    def load_compute(self) -> Callable[..., StageOutput]:
+        module, func = self.compute.split(":")
+        return getattr(importlib.import_module(module), func)
+
+
+def code_files(stage: Stage) -> list[Path]:
+    files: list[Path] = []
+    for rel in stage.code:
+        p = REPO_ROOT / rel
+        files.extend(sorted(p.rglob("*.py")) if p.is_dir() else [p])
+    return files
+
+
+def code_hashes(stage: Stage) -> dict[str, str]:
+    """sha256 of each source file the stage depends on, keyed by repo-relative path."""
+    return {_rel(f): hashlib.sha256(f.read_bytes()).hexdigest() for f in code_files(stage)}
+
+
+def _rel(f: Path) -> str:
+    return str(f.relative_to(REPO_ROOT)) if f.is_relative_to(REPO_ROOT) else str(f)
+
+
+def _flatten(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: d}
+
+
+class Graph:
+    """Stages in dependency order, bound to one config and one results folder."""
+
+    def __init__(self, stages: list[Stage], config: PipelineConfig, results_root: str | Path = "results",
+                 log: Callable[[str], None] | None = None):
+        names = [s.name for s in stages]
+        for s in stages:
+            for i in s.inputs:
+                if i not in names[: names.index(s.name)]:
+                    raise ValueError(f"stage {s.name!r}: input {i!r} is not declared before it")
+        self.stages = {s.name: s for s in stages}
+        self.order = names
+        self.config = config
+        self.folder = Path(results_root) / config.name
+        self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+
+    # ---------------------------------------------------------------- paths
+    def artefact_path(self, name: str) -> Path:
+        return self.folder / f"{name}.nc"
+
+    def metrics_path(self, name: str) -> Path:
+        return self.folder / f"{name}.metrics.json"
+
+    def stamp_path(self, name: str) -> Path:
+        return self.folder / ".stamps" / f"{name}.json"
+
+    def extra_path(self, name: str) -> Path | None:
+        folder = self.stages[name].extra_folder
+        return self.folder / folder if folder else None
+
+    # ---------------------------------------------------------------- keys
+    def _stamp(self, name: str) -> dict[str, Any] | None:
+        p = self.stamp_path(name)
+        if not p.is_file():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except (json.JSONDecodeError, OSError):
+            return None
+
+    def upstream_hashes(self, name: str) -> dict[str, str | None]:
+        out: dict[str, str | None] = {}
+        for i in self.stages[name].inputs:
+            st = self._stamp(i)
+            out[i] = st["sha256"] if st else None
+        return out
+
+    def key_parts(self, name: str) -> dict[str, Any]:
+        stage = self.stages[name]
+        dump = self.config.model_dump(mode="json")
+        return {
+            "stage": name,
+            "config": {sec: dump[sec] for sec in stage.sections},
+            "upstream": self.upstream_hashes(name),
+            "code": code_hashes(stage),
+        }
+
+    @staticmethod
+    def key_of(parts: dict[str, Any]) -> str:
+        return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+
+    def code_version(self, name: str, parts: dict[str, Any]) -> str:
+        code = hashlib.sha256(json.dumps(parts["code"], sort_keys=True).encode()).hexdigest()
+        return f"{__version__}+code.{code[:16]}"
+
+    # ---------------------------------------------------------------- status
+    def status(self, name: str) -> tuple[str, list[str]]:
+        """('fresh' | 'stale' | 'missing', reasons)."""
+        stamp = self._stamp(name)
+        path = self.artefact_path(name)
+        if stamp is None or not path.is_file():
+            return "missing", ["no artefact yet" if not path.is_file() else "no stamp (interrupted run?)"]
+        reasons: list[str] = []
+        parts = self.key_parts(name)
+        old = stamp.get("parts", {})
+        new_cfg, old_cfg = _flatten(parts["config"]), _flatten(old.get("config", {}))
+        for k in sorted(set(new_cfg) | set(old_cfg)):
+            if new_cfg.get(k, "<absent>") != old_cfg.get(k, "<absent>"):
+                reasons.append(f"config {k}: {old_cfg.get(k, '<absent>')!r} -> {new_cfg.get(k, '<absent>')!r}")
+        for i, h in parts["upstream"].items():
+            if h is None:
+                reasons.append(f"input {i} is missing")
+            elif old.get("upstream", {}).get(i) != h:
+                reasons.append(f"input {i} changed")
+        old_code = old.get("code", {})
+        for f in sorted(set(parts["code"]) | set(old_code)):
+            if parts["code"].get(f) != old_code.get(f):
+                reasons.append(f"code {f} changed")
+        if not reasons and sha256_file(path) != stamp.get("sha256"):
+            reasons.append(f"artefact {path.name} was modified or truncated (hash mismatch)")
+        return ("stale", reasons) if reasons else ("fresh", [])
+
+    # ---------------------------------------------------------------- running
+    def needed(self, target: str) -> list[str]:
+        """The target and everything upstream of it, in run order."""
+        want = {target}
+        for name in reversed(self.order):
+            if name in want:
+                want.update(self.stages[name].inputs)
+        return [n for n in self.order if n in want]
+
+    def run(self, target: str, force: bool = False) -> bool:
+        """Make ``target`` fresh; returns True if anything was recomputed."""
+        ran = False
+        for name in self.needed(target):
+            state, reasons = self.status(name)
+            if state == "fresh" and not (force and name == target):
+                self.log(f"[{name}] fresh, skipped")
+                continue
+            why = "; ".join(reasons[:3]) + (" ..." if len(reasons) > 3 else "")
+            self.log(f"[{name}] {state}: {why} -> running")
+            self._execute(name)
+            ran = True
+        return ran
+
+    def _execute(self, name: str) -> None:
+        stage = self.stages[name]
+        parts = self.key_parts(name)
+        inputs: dict[str, xr.Dataset] = {}
+        for i in stage.inputs:
+            stamp = self._stamp(i)
+            try:
+                inputs[i] = read_artefact(self.artefact_path(i), stamp["sha256"] if stamp else None)
+            except ArtefactError as exc:
+                raise ArtefactError(f"[{name}] cannot read its input: {exc}") from None
+        compute = stage.load_compute()
+        t0 = time.perf_counter()
+        out = compute(self.config, inputs)
+        wall = time.perf_counter() - t0
+        digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
+                                config_json=self.config.section_json(stage.sections),
+                                upstream={k: v for k, v in parts["upstream"].items() if v},
+                                code_version=self.code_version(name, parts))
+        extra = self.extra_path(name)
+        for rel, data in sorted(out.files.items()):
+            atomic_write_bytes(extra / rel, data)
+        metrics = {**out.metrics, "wall_time_s": round(wall, 3)}
+        atomic_write_json(self.metrics_path(name), metrics)
+        atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest})
+        self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")
+
+    def metrics(self) -> dict[str, dict[str, Any]]:
+        out = {}
+        for name in self.order:
+            p = self.metrics_path(name)
+            if p.is_file():
+                out[name] = json.loads(p.read_text())
+        return out

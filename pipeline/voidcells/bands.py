@@ -1,0 +1,144 @@
+"""Orientation of the dominant band structure of a void-cell field (spec section 6).
+
+Method (fixed here, stated in the artefacts):
+
+1. Raster: the periodic cell is sampled on an n1 x n2 grid of fractional coordinates
+   (pixel centres), n_i chosen so that pixels are about ``pixel`` mean cell sizes
+   (``h = sqrt(det H / F)``) across; every pixel takes the value of the void cell whose
+   centroid is nearest (periodic images included), i.e. the cells are approximated by
+   the Voronoi regions of their centroids.  The area-weighted mean is subtracted.
+2. Power spectrum: P(m) = |FFT2(raster)|^2 on integer wave numbers m, Cartesian wave
+   vector k = 2 pi H^-T m (exact for any, also sheared, periodic cell).  Modes with
+   wavelength 2 pi/|k| outside [lambda_min, lambda_max] are dropped
+   (default lambda_min = 3 h: the cell-scale noise; lambda_max = infinity).
+3. Each mode is given the band orientation theta = angle(k) + 90 deg (bands run
+   perpendicular to their wave vector) in (-90, 90], degrees from the x axis,
+   counter-clockwise positive ("/" bands are positive).
+4. The angular power spectrum (1 deg bins, circular Gaussian smoothing of ``smooth_deg``)
+   locates the peak.  Within +/- ``window_deg`` of it the modes' powers minus the median
+   mode power (a white background estimate, clipped at 0) weight a doubled-angle
+   circular mean: that is the angle.
+5. Uncertainty: the weighted circular standard deviation of the modes about that angle
+   (the angular width of the spectral peak), added in quadrature to half the angular
+   spacing of the wave-vector lattice at the peak's mean wave number (the resolution
+   limit of a finite periodic cell).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["rasterize", "band_orientation"]
+
+
+def _wrap180(theta_deg):
+    """Wrap to (-90, 90]."""
+    t = np.mod(np.asarray(theta_deg, float) + 90.0, 180.0) - 90.0
+    return np.where(t == -90.0, 90.0, t)
+
+
+def rasterize(centroid, values, cell, shape):
+    """Nearest-centroid raster of ``values`` on a ``shape = (n1, n2)`` fractional grid.
+
+    Pixel ``[a, b]`` is at fractional coordinates ((a + 1/2)/n1, (b + 1/2)/n2).
+    """
+    H = np.asarray(cell, float)
+    c = np.asarray(centroid, float)
+    F = len(c)
+    n1, n2 = shape
+    frac = np.mod(c @ np.linalg.inv(H).T, 1.0)
+    c = frac @ H.T
+    imgs = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], float) @ H.T
+    pts = (c[None] + imgs[:, None]).reshape(-1, 2)
+    s1 = (np.arange(n1) + 0.5) / n1
+    s2 = (np.arange(n2) + 0.5) / n2
+    S1, S2 = np.meshgrid(s1, s2, indexing="ij")
+    grid = np.column_stack([S1.ravel(), S2.ravel()]) @ H.T
+    _, idx = cKDTree(pts).query(grid)
+    return np.asarray(values, float)[idx % F].reshape(n1, n2)
+
+
+def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=None,
+                     lambda_max=None, smooth_deg: float = 4.0, window_deg: float = 20.0,
+                     angle_range=None, return_details: bool = False):
+    """Orientation (deg, in (-90, 90]) of the dominant band structure of ``phi``.
+
+    ``cells`` is a VoidCells (or anything with ``centroid`` and ``area``); ``phi`` (F,).
+    ``angle_range=(lo, hi)`` restricts the peak search to band angles in [lo, hi]
+    (e.g. (0, 90) for the "/" family).  Returns ``(angle, uncertainty)`` and, with
+    ``return_details``, a third item: a dict with the raster, the angular spectrum and
+    the peak wavelength.  See the module docstring for the method.
+    """
+    H = np.asarray(cells.cell if cell is None else cell, float)
+    cen = np.asarray(cells.centroid, float)
+    area = np.asarray(cells.area, float)
+    p = np.asarray(phi, float)
+    F = len(p)
+    if len(cen) != F:
+        raise ValueError("phi must have one value per void cell")
+    if F == 0 or np.ptp(p) == 0:
+        raise ValueError("phi is constant: no band structure")
+    detH = abs(np.linalg.det(H))
+    h = np.sqrt(detH / F)
+    lmin = 3.0 * h if lambda_min is None else float(lambda_min)
+    lmax = np.inf if lambda_max is None else float(lambda_max)
+    n = [max(16, 2 * int(np.ceil(np.linalg.norm(H[:, i]) / (pixel * h) / 2))) for i in (0, 1)]
+    img = rasterize(cen, p, H, n)
+    img = img - (area * p).sum() / area.sum()
+    P = np.abs(np.fft.fft2(img)) ** 2
+    m1 = np.fft.fftfreq(n[0]) * n[0]
+    m2 = np.fft.fftfreq(n[1]) * n[1]
+    M1, M2 = np.meshgrid(m1, m2, indexing="ij")
+    Ginv = 2 * np.pi * np.linalg.inv(H).T
+    kx = Ginv[0, 0] * M1 + Ginv[0, 1] * M2
+    ky = Ginv[1, 0] * M1 + Ginv[1, 1] * M2
+    kk = np.hypot(kx, ky)
+    with np.errstate(divide="ignore"):
+        lam = np.where(kk > 0, 2 * np.pi / kk, np.inf)
+    sel = (kk > 0) & (lam >= lmin) & (lam <= lmax)
+    # drop the Nyquist row/column (their sign of k is ambiguous)
+    sel &= (np.abs(M1) < n[0] / 2) & (np.abs(M2) < n[1] / 2)
+    w = P[sel]
+    th = _wrap180(np.rad2deg(np.arctan2(ky[sel], kx[sel])) + 90.0)
+    kw = kk[sel]
+    if w.sum() <= 0:
+        raise ValueError("the field has no power in the selected wavelength range")
+    # angular spectrum, 1 deg bins over (-90, 90]
+    centers = np.arange(-89.5, 90.0, 1.0)
+    hist = np.bincount(np.clip(np.floor(th + 90.0).astype(int), 0, 179), weights=w,
+                       minlength=180)[:180]
+    d = np.arange(-90, 90)
+    ker = np.exp(-0.5 * (d / smooth_deg) ** 2)
+    ker = np.roll(ker / ker.sum(), -90)
+    smooth = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(ker)))
+    search = smooth.copy()
+    if angle_range is not None:
+        lo, hi = angle_range
+        search[(centers < lo) | (centers > hi)] = -np.inf
+    peak = centers[int(np.argmax(search))]
+    dev = _wrap180(th - peak)
+    inwin = np.abs(dev) <= window_deg
+    bg = np.median(w)
+    ww = np.clip(w - bg, 0.0, None) * inwin
+    if ww.sum() <= 0:
+        ww = w * inwin
+    two = np.deg2rad(2 * th)
+    ang = 0.5 * np.rad2deg(np.arctan2((ww * np.sin(two)).sum(), (ww * np.cos(two)).sum()))
+    ang = float(_wrap180(ang))
+    dd = _wrap180(th - ang)
+    width = float(np.sqrt((ww * dd ** 2).sum() / ww.sum()))
+    kmean = float((ww * kw).sum() / ww.sum())
+    dk = 2 * np.pi / np.sqrt(detH)
+    res = float(np.rad2deg(dk / kmean)) / 2.0
+    unc = float(np.hypot(width, res))
+    if return_details:
+        return ang, unc, {
+            "raster": img,
+            "angles_deg": centers,
+            "angular_spectrum": smooth,
+            "peak_wavelength": 2 * np.pi / kmean,
+            "peak_width_deg": width,
+            "resolution_deg": res,
+            "grid_shape": tuple(n),
+        }
+    return ang, unc

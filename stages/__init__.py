@@ -1,0 +1,38 @@
+"""The stage graph, declared once: it feeds ``python -m pipeline`` and ``dvc.yaml``.
+
+Each stage module is thin: read its inputs, call the engine or the analysis, return one
+dataset (plus metrics, plus figure files for ``figures``).
+"""
+from pipeline.graph import Stage
+
+_COMMON = ("pipeline/artefacts.py", "stages/common.py")
+_ENGINE = ("pipeline/dem",)
+
+STAGES: list[Stage] = [
+    Stage("packing", "grading fit and frictionless compaction of a random gas into a dense packing",
+          sections=("scene", "contact", "integration", "packing"), inputs=(),
+          compute="stages.packing:compute",
+          code=("stages/packing.py", "pipeline/grading.py") + _COMMON + _ENGINE),
+    Stage("consolidation", "isotropic consolidation to the confining stress, then equilibrium with friction",
+          sections=("scene", "contact", "integration", "consolidation"), inputs=("packing",),
+          compute="stages.consolidation:compute",
+          code=("stages/consolidation.py",) + _COMMON + _ENGINE),
+    Stage("biaxial", "constant-rate axial compression with sigma11 held by a servo; time series and snapshots",
+          sections=("scene", "contact", "integration", "consolidation", "biaxial"), inputs=("consolidation",),
+          compute="stages.biaxial:compute",
+          code=("stages/biaxial.py",) + _COMMON + _ENGINE),
+    Stage("voidcells", "particle graph and void cells of each snapshot pair's first snapshot",
+          sections=("voidcells",), inputs=("biaxial",),
+          compute="stages.voidcells:compute",
+          code=("stages/voidcells.py", "pipeline/voidcells") + _COMMON),
+    Stage("slip", "void-cell velocity gradients and left/right slip fields at (a) initial loading, (b) peak, (c) softening",
+          sections=("slip",), inputs=("biaxial", "voidcells"),
+          compute="stages.slip:compute",
+          code=("stages/slip.py", "pipeline/voidcells") + _COMMON),
+    Stage("figures", "Figures 3, 4 and 5 (PNG and PDF) and the data behind them",
+          sections=("figures",), inputs=("biaxial", "voidcells", "slip"),
+          compute="stages.figures:compute",
+          code=("stages/figures.py",) + _COMMON, extra_folder="figures"),
+]
+
+STAGE_NAMES = [s.name for s in STAGES]

@@ -1,0 +1,202 @@
+"""Stage ``biaxial``: constant-rate axial compression, sigma11 held by a servo (paper Sec. 3).
+
+The cell height decreases at the constant engineering rate eps_rate = I / (d50 sqrt(rho/p))
+(Hdot22 = -eps_rate H22(0), so eps22 = eps_rate t exactly), while a servo adjusts the width
+to hold sigma11 at the consolidation stress.  Records a time series every
+``record_every_strain`` and, on a regular strain grid, snapshot pairs ``snapshot_increment``
+apart (first: positions, images, cell and contacts; second: positions, images, cell), which
+is all the void-cell stages need.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import xarray as xr
+
+from pipeline.artefacts import var
+from pipeline.config import PipelineConfig
+from pipeline.dem import CellControl
+from pipeline.graph import StageOutput
+from pipeline.progress import Progress
+from stages.common import contact_law, dt_attrs, simulation_from_dataset
+
+#: Energy terms booked by the engine (cumulative J) and written to the time series.
+ENERGY_TERMS = ("boundary_work", "elastic_normal", "elastic_tangential", "friction_dissipation",
+                "viscous_dissipation_normal", "viscous_dissipation_tangential", "local_damping_dissipation")
+SERIES_META = {
+    "kinetic_energy": ("J", "translational kinetic energy of the fluctuations"),
+    "rotational_kinetic_energy": ("J", "rotational kinetic energy"),
+    "unbalanced_force_ratio": ("1", "mean |net force| / mean |contact force|"),
+    "coordination": ("1", "coordination number 2 Nc / N"),
+    "coordination_no_rattlers": ("1", "coordination number without rattlers"),
+    "n_contacts": ("1", "number of contacts"),
+    "mean_overlap": ("m", "mean contact overlap"),
+    "max_overlap": ("m", "largest contact overlap"),
+    **{k: ("J", k.replace("_", " ") + " (cumulative since the start of the stage)" if "work" in k or "dissipation" in k
+           else k.replace("_", " ") + " energy stored") for k in ENERGY_TERMS},
+}
+
+
+def loading_schedule(cfg: PipelineConfig) -> dict:
+    """Axial rate (1/s), total steps, record interval and snapshot steps, all in steps of dt."""
+    b, s = cfg.biaxial, cfg.scene
+    p = cfg.consolidation.confining_stress
+    rate = b.inertial_number / (s.d50 * math.sqrt(s.density / p))
+    per_step = rate * cfg.integration.dt  # axial strain per step
+    n_total = int(math.ceil(b.final_axial_strain / per_step))
+    record = max(1, int(round(b.record_every_strain / per_step)))
+    inc = max(1, int(round(b.snapshot_increment / per_step)))
+    firsts = [int(round(k * b.snapshot_every_strain / per_step))
+              for k in range(int(b.final_axial_strain / b.snapshot_every_strain) + 1)]
+    firsts = [f for f in firsts if f + inc <= n_total]
+    return {"rate": rate, "per_step": per_step, "n_total": n_total, "record": record, "increment": inc,
+            "snapshot_firsts": firsts}
+
+
+def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    b, s = cfg.biaxial, cfg.scene
+    p0 = cfg.consolidation.confining_stress
+    sim = simulation_from_dataset(inputs["consolidation"], cfg, contact_law(cfg, local_damping=b.local_damping))
+    sched = loading_schedule(cfg)
+    rate, n_total = sched["rate"], sched["n_total"]
+    h0 = np.array(sim.cell, dtype=np.float64)
+    step0 = int(sim.step)
+
+    first_set = set(sched["snapshot_firsts"])
+    second_set = {f + sched["increment"] for f in first_set}
+    events = sorted(set(range(sched["record"], n_total + 1, sched["record"])) | first_set | second_set | {n_total})
+    events = [e for e in events if e > 0]
+
+    records: list[dict] = []
+    snaps: list[dict] = []
+    progress = Progress("biaxial", n_total)
+
+    def snapshot(done: int) -> None:
+        st = sim.state()
+        first = done in first_set
+        touching = st["contact_normal_force"] > 0  # state() also lists springs of just-opened contacts
+        contacts = tuple(st[k][touching] for k in ("contact_i", "contact_j", "contact_shift", "contact_normal_force"))
+        snaps.append({"step": done, "role": 0 if first else 1, "reduced": st["reduced"], "images": st["images"],
+                      "cell": np.array(sim.cell), "contacts": contacts if first else None})
+
+    if 0 in first_set:
+        snapshot(0)
+    records.append({k: np.asarray(v) for k, v in sim.measure().items()} | {"done": 0})
+    # engineering rate on the original height: Hdot22 = -rate * H22(0); the engine keeps H0 while the control is unchanged
+    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, rate), target_stress=(p0, 0.0),
+                          servo_gain=b.servo_gain, max_strain_rate=b.max_strain_rate_factor * rate)
+    done = 0
+    for e in events:
+        sim.run(e - done, control, record_every=e - done)
+        done = e
+        if done % sched["record"] == 0 or done == n_total:
+            records.append({k: np.asarray(v) for k, v in sim.measure().items()} | {"done": done})
+        if done in first_set or done in second_set:
+            snapshot(done)
+        progress(done)
+
+    ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
+    return StageOutput(ds, _metrics(cfg, ds, sched))
+
+
+def _dataset(cfg, records, snaps, h0, sched, step0, radii) -> xr.Dataset:
+    s = cfg.scene
+    cells = np.array([r["cell"] for r in records])
+    stress = np.array([r["stress"] for r in records])
+    eps22 = (h0[1, 1] - cells[:, 1, 1]) / h0[1, 1]
+    eps11 = (h0[0, 0] - cells[:, 0, 0]) / h0[0, 0]
+    area = np.abs(np.linalg.det(cells))
+    epsv = (abs(np.linalg.det(h0)) - area) / abs(np.linalg.det(h0))
+    dims = ("record",)
+    v = {
+        "axial_strain": var(dims, eps22, "1", "axial strain eps22 = (H0 - H)/H0, compression-positive"),
+        "lateral_strain": var(dims, eps11, "1", "lateral strain eps11 = (W0 - W)/W0, compression-positive"),
+        "volumetric_strain": var(dims, epsv, "1", "volumetric strain (A0 - A)/A0, compression-positive"),
+        "sigma11": var(dims, stress[:, 0, 0], "Pa", "horizontal stress, compression-positive"),
+        "sigma22": var(dims, stress[:, 1, 1], "Pa", "vertical stress, compression-positive"),
+        "sigma12": var(dims, 0.5 * (stress[:, 0, 1] + stress[:, 1, 0]), "Pa", "shear stress"),
+        "stress_ratio": var(dims, stress[:, 1, 1] / stress[:, 0, 0], "1", "stress ratio sigma22/sigma11"),
+        "step": var(dims, np.array([r["done"] for r in records]) + step0, "1", "time step count"),
+        "time": var(dims, np.array([r["done"] for r in records]) * cfg.integration.dt, "s", "time since loading began"),
+        "cell": var(dims + ("row", "col"), cells, "m", "cell matrix H, columns are the cell vectors"),
+    }
+    p = 0.5 * (stress[:, 0, 0] + stress[:, 1, 1])
+    v["inertial_number"] = var(dims, sched["rate"] * s.d50 * np.sqrt(s.density / np.maximum(p, 1e-300)), "1",
+                               "inertial number I = eps_rate d50 sqrt(rho/p)")
+    v["void_ratio"] = var(dims, np.array([float(r["void_ratio"]) for r in records]), "1",
+                          "void ratio (A_cell - A_solid)/A_solid, overlaps not subtracted")
+    for k, (units, long_name) in SERIES_META.items():
+        if k in records[0]:
+            v[k] = var(dims, np.array([float(r[k]) for r in records]), units, long_name)
+    # snapshots
+    sd = ("snapshot",)
+    v["snapshot_step"] = var(sd, [sn["step"] for sn in snaps], "1", "biaxial step of the snapshot")
+    v["snapshot_axial_strain"] = var(sd, [sn["step"] * sched["per_step"] for sn in snaps], "1", "eps22 of the snapshot")
+    v["snapshot_role"] = var(sd, [sn["role"] for sn in snaps], "1", "0 = first of a pair (with contacts), 1 = second")
+    v["snapshot_reduced"] = var(sd + ("particle", "axis"), np.array([sn["reduced"] for sn in snaps]), "1",
+                                "disc centre in reduced coordinates")
+    v["snapshot_images"] = var(sd + ("particle", "axis"), np.array([sn["images"] for sn in snaps]), "1",
+                               "periodic images crossed since the start")
+    v["snapshot_cell"] = var(sd + ("row", "col"), np.array([sn["cell"] for sn in snaps]), "m", "cell matrix H")
+    firsts = [sn for sn in snaps if sn["role"] == 0]
+    offsets = np.concatenate([[0], np.cumsum([len(sn["contacts"][0]) for sn in firsts])]).astype(np.int64)
+    cat = lambda k: np.concatenate([sn["contacts"][k] for sn in firsts])  # noqa: E731
+    v["pair_first"] = var(("pair",), [i for i, sn in enumerate(snaps) if sn["role"] == 0], "1",
+                          "snapshot index of the pair's first snapshot")
+    v["pair_second"] = var(("pair",), [i for i, sn in enumerate(snaps) if sn["role"] == 1], "1",
+                           "snapshot index of the pair's second snapshot")
+    v["pair_contact_offset"] = var(("pair_edge",), offsets, "1", "CSR offsets of each pair's contacts")
+    v["contact_i"] = var(("snapshot_contact",), cat(0).astype(np.int64), "1", "first disc of the contact")
+    v["contact_j"] = var(("snapshot_contact",), cat(1).astype(np.int64), "1", "second disc of the contact")
+    v["contact_shift"] = var(("snapshot_contact", "axis"), cat(2).astype(np.int64), "1",
+                             "image shift S: branch = x_j + H S - x_i")
+    v["contact_normal_force"] = var(("snapshot_contact",), cat(3), "N", "normal contact force")
+    v["radius"] = var(("particle",), radii, "m", "disc radius")
+    ds = xr.Dataset(v)
+    ds.attrs.update({"title": "periodic biaxial compression", "axial_strain_rate": sched["rate"],
+                     "inertial_number_target": cfg.biaxial.inertial_number,
+                     "critical_state_from_strain": cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain,
+                     "stress_definition": "Eq. 2.2 over contacts, sign flipped (compression-positive); no kinetic term",
+                     **dt_attrs(cfg)})
+    return ds
+
+
+def _metrics(cfg, ds, sched) -> dict:
+    eps = ds.axial_strain.values
+    q = ds.stress_ratio.values
+    e = ds.void_ratio.values
+    i_peak = int(np.argmax(q))
+    cs = eps >= cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
+    p0 = cfg.consolidation.confining_stress
+    late = eps > 1e-3
+    dil = -np.gradient(ds.volumetric_strain.values, eps) if eps.size > 2 else np.zeros(1)
+    out = {
+        "peak_stress_ratio": float(q[i_peak]),
+        "axial_strain_at_peak": float(eps[i_peak]),
+        "critical_stress_ratio_mean": float(np.mean(q[cs])),
+        "critical_stress_ratio_std": float(np.std(q[cs])),
+        "void_ratio_min": float(e.min()),
+        "void_ratio_final": float(e[-1]),
+        "max_dilatancy_rate": float(np.max(dil)),
+        "sigma11_rms_deviation": float(np.sqrt(np.mean((ds.sigma11.values[late] / p0 - 1) ** 2))) if late.any() else 0.0,
+        "mean_inertial_number": float(np.mean(ds.inertial_number.values[1:])),
+        "axial_strain_rate_per_s": sched["rate"],
+        "steps": sched["n_total"],
+        "snapshots": int(ds.sizes["snapshot"]),
+        "dt_over_dt_critical": cfg.dt_ratio,
+    }
+    if "boundary_work" in ds:
+        out.update(energy_closure(ds))
+    return out
+
+
+def energy_closure(ds: xr.Dataset) -> dict:
+    """|W - (dE_elastic + dE_kinetic + D)| / W over the stage, from the cumulative terms."""
+    d = lambda k: float(ds[k].values[-1] - ds[k].values[0]) if k in ds else 0.0  # noqa: E731
+    work = d("boundary_work")
+    stored = d("elastic_normal") + d("elastic_tangential") + d("kinetic_energy") + d("rotational_kinetic_energy")
+    dissipated = sum(d(k) for k in ENERGY_TERMS if "dissipation" in k)
+    residual = abs(work - stored - dissipated) / max(abs(work), 1e-300)
+    return {"energy_boundary_work_J": work, "energy_stored_change_J": stored, "energy_dissipated_J": dissipated,
+            "energy_closure_residual": residual}

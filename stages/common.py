@@ -1,0 +1,133 @@
+"""Shared by the simulation stages: engine objects from the config, state <-> dataset."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import xarray as xr
+
+from pipeline.artefacts import var
+from pipeline.config import PipelineConfig
+from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.progress import Progress
+
+#: (units, long_name) of each entry of Simulation.state(); dims follow from the shape.
+STATE_META: dict[str, tuple[str, str]] = {
+    "positions": ("m", "disc centre position, wrapped into the cell"),
+    "reduced": ("1", "disc centre in reduced (cell) coordinates"),
+    "images": ("1", "periodic images crossed: unwrapped position = H (reduced + images)"),
+    "velocities": ("m s-1", "fluctuation velocity (relative to the cell's affine field)"),
+    "spins": ("rad s-1", "angular velocity"),
+    "radii": ("m", "disc radius"),
+    "cell": ("m", "cell matrix H, columns are the cell vectors"),
+    "cell_rate": ("m s-1", "cell matrix rate dH/dt"),
+    "contact_i": ("1", "first disc of the contact"),
+    "contact_j": ("1", "second disc of the contact"),
+    "contact_shift": ("1", "image shift S: branch = x_j + H S - x_i"),
+    "contact_spring": ("N", "tangential spring force on disc i"),
+    "contact_normal_force": ("N", "normal contact force"),
+    "contact_moment": ("N m", "sum over contacts of force (x) branch: stress times volume"),
+    "reference_cell": ("m", "cell at the start of the current strain control"),
+    "control_signature": ("1", "cell control in force (mode, rates, targets, gain, cap)"),
+    "energy": ("J", "engine energy counters (cumulative)"),
+    "step": ("1", "time step count"),
+    "time": ("s", "simulated time"),
+    "time_origin": ("s", "simulated time at the start of the engine's run"),
+    "step_origin": ("1", "step at the start of the engine's run"),
+    "boundary_work": ("J", "cumulative work done by the cell on the assembly"),
+    "friction_dissipation": ("J", "cumulative frictional dissipation"),
+    "viscous_dissipation_normal": ("J", "cumulative normal dashpot dissipation"),
+    "viscous_dissipation_tangential": ("J", "cumulative tangential dashpot dissipation"),
+    "local_damping_dissipation": ("J", "cumulative local damping dissipation"),
+}
+#: dims of state entries that are neither per disc nor per contact
+STATE_DIMS = {"cell": ("row", "col"), "cell_rate": ("row", "col"), "contact_moment": ("row", "col"),
+              "reference_cell": ("row", "col"), "control_signature": ("control_field",),
+              "energy": ("energy_term",)}
+
+
+def contact_law(cfg: PipelineConfig, *, friction: float | None = None, local_damping: float | None = None) -> ContactLaw:
+    c = cfg.contact
+    return ContactLaw(kn=c.kn, kt=c.kn * c.kt_over_kn, friction=c.friction if friction is None else friction,
+                      normal_damping=c.normal_damping, tangential_damping=c.tangential_damping,
+                      local_damping=c.local_damping if local_damping is None else local_damping)
+
+
+def simulation_kwargs(cfg: PipelineConfig) -> dict:
+    s, i = cfg.scene, cfg.integration
+    return dict(density=s.density, thickness=s.thickness, dt=i.dt, skin=i.skin_ratio * s.d50,
+                track_energy=i.track_energy)
+
+
+def _dims(key: str, value: np.ndarray, prefix: str = "") -> tuple[str, ...]:
+    if value.ndim == 0:
+        return ()
+    if key in STATE_DIMS:
+        return STATE_DIMS[key]
+    first = f"{prefix}contact" if key.startswith("contact") else f"{prefix}particle"
+    return (first,) if value.ndim == 1 else (first, "axis")
+
+
+def state_to_dataset(state: dict[str, np.ndarray], prefix: str = "") -> dict[str, xr.Variable]:
+    """Engine state -> described variables named ``prefix + key``."""
+    out = {}
+    for key, value in state.items():
+        value = np.asarray(value)
+        if key not in STATE_META:
+            raise KeyError(f"engine state entry {key!r} has no units in stages/common.py STATE_META")
+        units, long_name = STATE_META[key]
+        out[prefix + key] = var(_dims(key, value, prefix), value, units, long_name)
+    return out
+
+
+def dataset_to_state(ds: xr.Dataset, keys, prefix: str = "") -> dict[str, np.ndarray]:
+    return {k: np.asarray(ds[prefix + k].values) for k in keys if prefix + k in ds}
+
+
+def simulation_from_dataset(ds: xr.Dataset, cfg: PipelineConfig, law: ContactLaw) -> Simulation:
+    keys = json.loads(ds.attrs["state_keys"])
+    return Simulation.from_state(dataset_to_state(ds, keys), law=law, **simulation_kwargs(cfg))
+
+
+def state_dataset(sim: Simulation, extra: dict[str, xr.Variable], attrs: dict) -> xr.Dataset:
+    """The full engine state plus ``extra`` variables, ready for the next stage."""
+    state = sim.state()
+    ds = xr.Dataset({**state_to_dataset(state), **extra})
+    ds.attrs.update(attrs)
+    ds.attrs["state_keys"] = json.dumps(list(state.keys()))
+    return ds
+
+
+def void_ratio(radii: np.ndarray, cell: np.ndarray) -> float:
+    """e = (A_cell - A_solid) / A_solid, overlaps not subtracted."""
+    solid = float(np.sum(np.pi * radii * radii))
+    return (abs(float(np.linalg.det(cell))) - solid) / solid
+
+
+def dt_attrs(cfg: PipelineConfig) -> dict:
+    return {"dt": cfg.integration.dt, "dt_critical_estimate": cfg.dt_critical, "dt_over_dt_critical": cfg.dt_ratio}
+
+
+def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, stress_tol: float,
+            unbalanced_tol: float, kinetic_tol: float | None = None, check_every: int, max_steps: int, label: str) -> dict:
+    """Servo both axes to an isotropic ``target`` stress (Pa) until in equilibrium."""
+    control = CellControl(mode=("stress", "stress"), target_stress=(target, target),
+                          servo_gain=gain, max_strain_rate=max_rate)
+
+    def done(m) -> bool:
+        s = np.asarray(m["stress"])
+        elastic = m.get("elastic_normal", 0.0) + m.get("elastic_tangential", 0.0)
+        kinetic = m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0)
+        return bool(max(abs(s[0, 0] - target), abs(s[1, 1] - target)) <= stress_tol * target
+                    and m["unbalanced_force_ratio"] <= unbalanced_tol
+                    and (kinetic_tol is None or kinetic <= kinetic_tol * max(elastic, 1e-300)))
+
+    progress = Progress(label, max_steps)
+    rec = sim.run_until(control, done=done, check_every=check_every, max_steps=max_steps,
+                        progress=lambda d, t: progress(d, t))
+    if not sim.converged:
+        m = sim.measure()
+        raise RuntimeError(
+            f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
+            f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise max_steps or the servo gain")
+    return rec

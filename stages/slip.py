@@ -1,0 +1,120 @@
+"""Stage ``slip``: void-cell velocity gradients and the left/right slip fields (paper Eq. 4.1).
+
+For every snapshot pair: Lbar of each void cell of the first snapshot from the displacement
+increment over the pair (vertices through the boundary move with du + dH S), the cell's
+gradient dH H1^-1, and phi = Lbar_f : Phi(beta, +/-) / |sym(dH H1^-1)|.  The three loading
+stages are then picked from the stress-ratio curve:
+(b) peak = the pair nearest the maximum stress ratio;
+(a) initial loading = the pair nearest the first strain where (R - 1) reaches
+    ``initial_loading_fraction`` of its peak value (R = sigma22/sigma11);
+(c) softening = the pair nearest the first strain after the peak where R has dropped
+    ``softening_fraction`` of the way from the peak to the critical-state mean;
+unless ``slip.strains`` names the three strains.
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+
+from pipeline.artefacts import var
+from pipeline.config import PipelineConfig
+from pipeline.graph import StageOutput
+from pipeline.voidcells import LEFT, RIGHT, band_orientation, slip_field, slip_statistics, velocity_gradients
+from stages.voidcells import load_pair_cells
+
+STAGE_LABELS = ("initial loading", "peak", "softening")
+MODES = {"left": LEFT, "right": RIGHT}  # slip sense -> "plus"/"minus" mode of slip_field
+
+
+def stage_strains(cfg: PipelineConfig, biaxial: xr.Dataset) -> list[float]:
+    """Target eps22 of (a), (b), (c) from the stress-ratio curve (rules in the module docstring)."""
+    if cfg.slip.strains is not None:
+        return list(cfg.slip.strains)
+    eps, r = biaxial.axial_strain.values, biaxial.stress_ratio.values
+    i_peak = int(np.argmax(r))
+    q = r - 1.0
+    reach = np.nonzero(q[: i_peak + 1] >= cfg.slip.initial_loading_fraction * q[i_peak])[0]
+    eps_a = float(eps[reach[0]]) if reach.size else float(eps[i_peak] / 2)
+    cs = eps >= float(biaxial.attrs["critical_state_from_strain"])
+    r_cs = float(np.mean(r[cs])) if cs.any() else float(r[-1])
+    level = r[i_peak] - cfg.slip.softening_fraction * (r[i_peak] - r_cs)
+    after = np.nonzero((np.arange(r.size) > i_peak) & (r <= level))[0]
+    eps_c = float(eps[after[0]]) if after.size else float(eps[-1])
+    return [eps_a, float(eps[i_peak]), eps_c]
+
+
+def displacement_increment(reduced1, images1, reduced2, images2, h1, h2) -> np.ndarray:
+    """(N,2) displacement over the pair of each disc's *wrapped* position x1 = H1 s1.
+
+    The same periodic image at the second snapshot is H2 (s2 + images2 - images1), so
+    du = H2 (s2 + n2 - n1) - H1 s1.  (The unwrapped displacement H2 (s2 + n2) - H1 (s1 + n1)
+    differs by dH n1 and would corrupt every cell with a disc that has crossed the boundary.)
+    """
+    return (reduced2 + images2 - images1) @ h2.T - reduced1 @ h1.T
+
+
+def pair_slip(cfg: PipelineConfig, voidcells: xr.Dataset, biaxial: xr.Dataset, pair: int) -> dict:
+    cells = load_pair_cells(voidcells, biaxial, pair)
+    k1, k2 = int(biaxial.pair_first.values[pair]), int(biaxial.pair_second.values[pair])
+    h1, h2 = biaxial.snapshot_cell.values[k1], biaxial.snapshot_cell.values[k2]
+    du = displacement_increment(biaxial.snapshot_reduced.values[k1], biaxial.snapshot_images.values[k1],
+                                biaxial.snapshot_reduced.values[k2], biaxial.snapshot_images.values[k2], h1, h2)
+    dh = h2 - h1
+    lbar = velocity_gradients(cells, cells.positions, h1, du, dh)
+    lbar_cell = dh @ np.linalg.inv(h1)
+    phi = dict(zip(("plus", "minus"), slip_field(lbar, lbar_cell, cfg.slip.beta_deg)))
+    det = abs(np.linalg.det(h1))
+    resid = np.abs(np.einsum("f,fij->ij", cells.area, lbar) - det * lbar_cell).max() / (det * np.abs(lbar_cell).max())
+    out = {"cells": cells, "lbar": lbar, "sum_rule_residual": float(resid)}
+    for sense, mode in MODES.items():
+        st = slip_statistics(phi[mode], cells.area)
+        angle, unc = band_orientation(cells, phi[mode], h1, pixel=cfg.slip.band_pixel)
+        out[sense] = {"phi": phi[mode], "stats": st, "angle": float(angle), "angle_unc": float(unc)}
+    return out
+
+
+def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    b, vc = inputs["biaxial"], inputs["voidcells"]
+    pair_eps = vc.pair_axial_strain.values
+    results = [pair_slip(cfg, vc, b, p) for p in range(vc.sizes["pair"])]
+    targets = stage_strains(cfg, b)
+    chosen = [int(np.argmin(np.abs(pair_eps - t))) for t in targets]
+
+    v: dict[str, xr.Variable] = {
+        "pair_axial_strain": var(("pair",), pair_eps, "1", "eps22 of the pair's first snapshot"),
+        "sum_rule_residual": var(("pair",), [r["sum_rule_residual"] for r in results], "1",
+                                 "max |sum_f A_f Lbar_f - det H Lbar_cell| / (det H max |Lbar_cell|)"),
+        "stage_target_strain": var(("stage",), targets, "1", "eps22 the rule asks for"),
+        "stage_pair": var(("stage",), chosen, "1", "pair nearest the target"),
+        "stage_strain": var(("stage",), pair_eps[chosen], "1", "eps22 of the chosen pair"),
+        "face_lbar": var(("face", "row", "col"), np.concatenate([r["lbar"] for r in results]), "1",
+                         "void-cell displacement gradient increment over the pair"),
+    }
+    for sense in MODES:
+        v[f"phi_{sense}"] = var(("face",), np.concatenate([r[sense]["phi"] for r in results]), "1",
+                                f"{sense} slip Phi = Lbar : Phi(beta) / |Dbar| (Eq. 4.1)")
+        v[f"band_angle_{sense}"] = var(("pair",), [r[sense]["angle"] for r in results], "degree",
+                                       f"orientation of the dominant band of {sense} slip, from the x axis")
+        v[f"band_angle_uncertainty_{sense}"] = var(("pair",), [r[sense]["angle_unc"] for r in results], "degree",
+                                                   "angular width of the spectral peak")
+        for key, units in (("mean", "1"), ("negative_area_fraction", "1"), ("top_share", "1")):
+            v[f"{key}_{sense}"] = var(("pair",), [r[sense]["stats"][key] for r in results], units,
+                                      f"{key.replace('_', ' ')} of {sense} slip (area-weighted)")
+    ds = xr.Dataset(v, coords={"stage": var(("stage",), list(STAGE_LABELS), "1", "loading stage")})
+    ds.attrs.update({"title": "slip fields in the void cells", "beta_deg": cfg.slip.beta_deg,
+                     "normalisation": "|Dbar| = Frobenius norm of sym(dH H1^-1) over the same increment",
+                     "left_mode": LEFT, "right_mode": RIGHT,
+                     "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair"})
+    metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max())}
+    for s_i, label in enumerate(("a_initial_loading", "b_peak", "c_softening")):
+        p = chosen[s_i]
+        metrics[f"{label}_strain"] = float(pair_eps[p])
+        metrics[f"{label}_distance_from_target"] = float(abs(pair_eps[p] - targets[s_i]))
+        for sense in MODES:
+            r = results[p][sense]
+            metrics[f"{label}_{sense}_band_angle_deg"] = r["angle"]
+            metrics[f"{label}_{sense}_band_angle_unc_deg"] = r["angle_unc"]
+            metrics[f"{label}_{sense}_mean"] = r["stats"]["mean"]
+            metrics[f"{label}_{sense}_negative_area_fraction"] = r["stats"]["negative_area_fraction"]
+            metrics[f"{label}_{sense}_top10_share"] = r["stats"]["top_share"]
+    return StageOutput(ds, metrics)

@@ -1,0 +1,154 @@
+"""Time integration, cell control and energy bookkeeping on small packings."""
+import numpy as np
+import pytest
+
+from pipeline.dem import CellControl, ContactLaw, Simulation
+
+from .helpers import KN, KT, RHO, THICK
+
+FIXED = CellControl(("strain", "strain"))
+_DISS = ("friction_dissipation", "viscous_dissipation_normal", "viscous_dissipation_tangential",
+         "local_damping_dissipation")
+
+
+def _sim(state, law, dt=1e-6, **kw):
+    return Simulation.from_state(state, density=RHO, thickness=THICK, law=law, dt=dt, **kw)
+
+
+def _with_velocities(state, scale, seed=0):
+    st = dict(state)
+    st["velocities"] = np.random.default_rng(seed).normal(0, scale, state["velocities"].shape)
+    st["spins"] = np.random.default_rng(seed + 1).normal(0, scale / 1e-3, state["spins"].shape)
+    return st
+
+
+def test_energy_conserved_without_damping(packing):
+    """Frictionless, undamped, fixed cell, agitated packing (KE ~ 5 % of the elastic energy, many contact
+    changes): KE(v^{n+1/2}) + elastic energy stays within 2e-4 of its initial value over 20000 steps at
+    dt = 0.2 x the critical estimate (the leapfrog error is O(dt^2) and does not drift)."""
+    sim = _sim(_with_velocities(packing, 0.5), ContactLaw(KN, KT, 0.0), dt=5e-7)
+    assert sim.dt < 0.25 * sim.critical_time_step()
+    m0 = sim.measure()
+    e0 = m0["elastic_normal"] + m0["kinetic_energy"]
+    rec = sim.run(20000, FIXED, record_every=500)
+    e = rec["elastic_normal"] + rec["kinetic_energy"]
+    assert m0["kinetic_energy"] > 0.01 * e0
+    assert np.abs(e / e0 - 1).max() < 2e-4
+    assert np.all(rec["boundary_work"] == m0["boundary_work"])  # a fixed cell does no work
+
+
+def test_momentum_conserved(packing):
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.3, tangential_damping=0.3)
+    sim = _sim(_with_velocities(packing, 0.3), law)
+    p0 = (sim._m[:, None] * sim.state()["velocities"]).sum(0)
+    scale = (sim._m[:, None] * np.abs(sim.state()["velocities"])).sum()
+    sim.run(5000, FIXED, record_every=1000)
+    p1 = (sim._m[:, None] * sim.state()["velocities"]).sum(0)
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-12 * scale)
+
+
+def test_servo_holds_target_stress(packing):
+    law = ContactLaw(KN, KT, 0.5, local_damping=0.3)
+    sim = _sim(packing, law)
+    ctrl = CellControl(("stress", "stress"), target_stress=(3.0e6, 2.0e6), servo_gain=2e-3, max_strain_rate=20.0)
+    rec = sim.run(30000, ctrl, record_every=1000)
+    sig = rec["stress"][-5:]
+    np.testing.assert_allclose(sig[:, 0, 0], 3.0e6, rtol=5e-3)
+    np.testing.assert_allclose(sig[:, 1, 1], 2.0e6, rtol=5e-3)
+    # mixed control: y held fixed, x servo
+    h_y = sim.cell[1, 1]
+    ctrl = CellControl(("stress", "strain"), target_stress=(2.5e6, 0.0), servo_gain=2e-3, max_strain_rate=20.0)
+    rec = sim.run(20000, ctrl, record_every=1000)
+    assert sim.cell[1, 1] == h_y
+    np.testing.assert_allclose(rec["stress"][-3:, 0, 0], 2.5e6, rtol=5e-3)
+
+
+def test_strain_control_rate_and_reference(packing):
+    sim = _sim(packing, ContactLaw(KN, KT, 0.5, local_damping=0.2))
+    H0 = sim.cell
+    ctrl = CellControl(("strain", "strain"), strain_rate=(-1.0, 2.0))
+    sim.run(1000, ctrl, record_every=1000)
+    sim.run(1000, ctrl, record_every=500)  # same control: same reference cell
+    np.testing.assert_allclose(np.diag(sim.cell), np.diag(H0) * (1 - np.array([-1.0, 2.0]) * 2000 * 1e-6),
+                               rtol=1e-12)
+    assert sim.cell[0, 1] == H0[0, 1] and sim.cell[1, 0] == H0[1, 0]
+    np.testing.assert_array_equal(sim.reference_cell, H0)
+
+
+def test_energy_balance_closes(packing):
+    """W = dE_elastic + dE_kinetic + D_friction + D_viscous + D_local on a frictional, damped
+    biaxial compression (4 % axial strain, x servo)."""
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.2, tangential_damping=0.2, local_damping=0.2)
+    sim = _sim(packing, law)
+    m0 = sim.measure()
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 2.0), target_stress=(2.5e6, 0.0))
+    rec = sim.run(20000, ctrl, record_every=2000)
+
+    def energy(m):
+        return m["elastic_normal"] + m["elastic_tangential"] + m["kinetic_energy"] + m["rotational_kinetic_energy"]
+
+    work = rec["boundary_work"] - m0["boundary_work"]
+    diss = {k: rec[k] - m0[k] for k in _DISS}
+    resid = work - (energy(rec) - energy(m0)) - sum(diss.values())
+    assert np.all(work > 0)
+    assert diss["friction_dissipation"][-1] > 0.05 * work[-1]  # friction matters in this test
+    for k in _DISS:
+        assert diss[k][-1] > 0
+    assert np.abs(resid / work).max() < 1e-3
+
+
+def test_determinism(packing):
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, local_damping=0.1)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(2.5e6, 0.0))
+    a = _sim(_with_velocities(packing, 0.05), law)
+    b = _sim(_with_velocities(packing, 0.05), law)
+    a.run(2000, ctrl, record_every=500)
+    b.run(2000, ctrl, record_every=1000)
+    _assert_same_state(a.state(), b.state())
+
+
+def _assert_same_state(sa, sb):
+    assert set(sa) == set(sb)
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+
+
+@pytest.mark.parametrize("skin2", [None, 0.05e-3])
+def test_exact_restart(packing, skin2):
+    """run(a); state; from_state; run(b) == run(a + b) bit for bit, also with a different Verlet skin
+    (forces do not depend on when the list was rebuilt)."""
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.1)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 3.0), target_stress=(2.5e6, 0.0))
+    st0 = _with_velocities(packing, 0.05)
+    full = _sim(st0, law)
+    rec_full = full.run(3000, ctrl, record_every=500)
+    part = _sim(st0, law)
+    part.run(1000, ctrl, record_every=500)
+    cont = _sim(part.state(), law, skin=skin2)
+    rec_cont = cont.run(2000, ctrl, record_every=500)
+    _assert_same_state(full.state(), cont.state())
+    for k in rec_cont:
+        np.testing.assert_array_equal(rec_full[k][2:], rec_cont[k], err_msg=k)
+    assert full.time == cont.time and full.step == cont.step == int(packing["step"]) + 3000
+
+
+def test_set_law_switches_friction_on(packing):
+    sim = _sim(packing, ContactLaw(KN, KT, 0.0))
+    sim.run(100, FIXED, record_every=100)
+    assert sim.measure()["elastic_tangential"] == 0.0
+    sim.set_law(ContactLaw(KN, KT, 0.5))
+    sim.run(500, CellControl(("strain", "strain"), strain_rate=(0.0, 1.0)), record_every=500)
+    assert sim.measure()["elastic_tangential"] > 0.0
+    assert np.any(sim.state()["spins"] != 0.0)
+
+
+def test_run_until_and_progress(packing):
+    sim = _sim(packing, ContactLaw(KN, KT, 0.5, local_damping=0.3))
+    calls = []
+    ctrl = CellControl(("stress", "stress"), target_stress=(2.6e6, 2.6e6), servo_gain=2e-3, max_strain_rate=20.0)
+    rec = sim.run_until(ctrl, done=lambda m: abs(m["stress"][1, 1] / 2.6e6 - 1) < 2e-3, check_every=500,
+                        max_steps=50000, progress=lambda d, n: calls.append((d, n)))
+    assert sim.converged and calls[-1][0] == rec["step"][-1] - packing["step"]
+    assert rec["stress"].shape == (len(rec["step"]), 2, 2) and rec["cell"].shape[1:] == (2, 2)
+    sim.run_until(ctrl, done=lambda m: False, check_every=300, max_steps=600)
+    assert not sim.converged

@@ -1,0 +1,76 @@
+"""Stress, coordination and rattlers against analytic answers."""
+import numpy as np
+import pytest
+
+from pipeline.dem import ContactLaw, Simulation
+
+from .helpers import KN, KT, RHO, THICK
+
+
+def hex_lattice(nx, ny, R, delta):
+    a = 2 * R - delta
+    pos = [[(i + 0.5 * (k % 2)) * a, k * a * np.sqrt(3) / 2] for k in range(ny) for i in range(nx)]
+    return np.array(pos) + 0.1 * a, np.diag([nx * a, ny * a * np.sqrt(3) / 2]), a
+
+
+def test_hexagonal_lattice_stress():
+    """Each disc has 6 contacts of force kn delta along the lattice directions; per disc (area sqrt3/2 a^2)
+    the 3 contacts it owns give sum n n^T = 3/2 I, so sigma = (3/2) kn delta a / (sqrt3/2 a^2 t) I:
+    p = sqrt(3) kn delta / (a t)."""
+    R, delta = 1.5e-3, 2e-5
+    pos, H, a = hex_lattice(8, 6, R, delta)
+    sim = Simulation(pos, np.full(len(pos), R), H, density=RHO, thickness=THICK,
+                     law=ContactLaw(KN, KT, 0.5), dt=1e-6)
+    m = sim.measure()
+    p = np.sqrt(3) * KN * delta / (a * THICK)
+    np.testing.assert_allclose(m["stress"], p * np.eye(2), rtol=0, atol=1e-10 * p)
+    assert m["n_contacts"] == 3 * len(pos)
+    assert m["coordination"] == 6.0 and m["coordination_no_rattlers"] == 6.0
+    assert m["unbalanced_force_ratio"] < 1e-12
+    assert m["mean_overlap"] == pytest.approx(delta, rel=1e-9)
+    assert m["max_overlap"] == pytest.approx(delta, rel=1e-9)
+    assert m["elastic_normal"] == pytest.approx(3 * len(pos) * 0.5 * KN * delta ** 2, rel=1e-9)
+    solid = len(pos) * np.pi * R ** 2
+    assert m["void_ratio"] == pytest.approx((np.linalg.det(H) - solid) / solid, rel=1e-12)
+
+
+def test_rotating_scene_rotates_stress(packing):
+    st = packing
+    law = ContactLaw(KN, KT, 0.5)
+    rng = np.random.default_rng(0)
+    springs = rng.normal(0, 20.0, st["contact_spring"].shape)  # arbitrary tangential history
+    contacts = dict(i=st["contact_i"], j=st["contact_j"], shift=st["contact_shift"], spring=springs)
+    H = st["cell"]
+    a = Simulation(st["positions"], st["radii"], H, density=RHO, thickness=THICK, law=law, dt=1e-6,
+                   contacts=contacts)
+    Rm = np.array([[0.0, -1.0], [1.0, 0.0]])
+    # the rotated lattice of periods (0, Lx), (-Ly, 0) is the lattice of diag(Ly, Lx)
+    H2 = np.diag([H[1, 1], H[0, 0]])
+    S = st["contact_shift"]
+    contacts2 = dict(i=st["contact_i"], j=st["contact_j"], shift=np.stack([-S[:, 1], S[:, 0]], 1),
+                     spring=springs @ Rm.T)
+    b = Simulation(st["positions"] @ Rm.T, st["radii"], H2, density=RHO, thickness=THICK, law=law, dt=1e-6,
+                   contacts=contacts2)
+    sa, sb = a.measure()["stress"], b.measure()["stress"]
+    assert abs(sa[0, 1]) > 1e3  # the springs make it anisotropic and non-symmetric
+    np.testing.assert_allclose(sb, Rm @ sa @ Rm.T, rtol=0, atol=1e-9 * np.abs(sa).max())
+
+
+def test_rattlers_removed_iteratively():
+    R, delta = 1e-3, 1e-5
+    # a chain of three touching discs: ends have 1 contact, then the middle has 0
+    pos = np.array([[0.01, 0.01], [0.01 + 2 * R - delta, 0.01], [0.01 + 4 * R - 2 * delta, 0.01]])
+    sim = Simulation(pos, np.full(3, R), np.diag([0.05, 0.05]), density=RHO, thickness=THICK,
+                     law=ContactLaw(KN, KT, 0.5), dt=1e-6)
+    m = sim.measure()
+    assert m["n_contacts"] == 2 and m["coordination"] == pytest.approx(4 / 3)
+    assert m["coordination_no_rattlers"] == 0.0
+    # lattice with a vacancy and a loose disc in it: the loose disc is the only rattler
+    pos, H, a = hex_lattice(6, 6, R, delta)
+    pos = np.vstack([pos[:14], pos[15:], pos[14]])
+    r = np.concatenate([np.full(35, R), [0.5 * R]])
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(KN, 0.0, 0.0), dt=1e-6)
+    m = sim.measure()
+    assert m["n_contacts"] == 3 * 36 - 6
+    assert m["coordination_no_rattlers"] == pytest.approx(2 * (3 * 36 - 6) / 35)
+    assert m["coordination"] == pytest.approx(2 * (3 * 36 - 6) / 36)

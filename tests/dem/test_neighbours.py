@@ -1,0 +1,118 @@
+import numpy as np
+import pytest
+
+from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem import neighbours as nb
+from pipeline.dem.space import to_reduced, wrap
+
+from .helpers import KN, KT, RHO, THICK, random_gas
+
+
+def _listed(nl):
+    k = nl.n_pairs
+    return {(int(a), int(b), int(c), int(d)) for a, b, (c, d) in zip(nl.i[:k], nl.j[:k], nl.T[:k])}
+
+
+def _check_sorted_and_csr(nl, n):
+    k = nl.n_pairs
+    keys = list(zip(nl.i[:k], nl.j[:k], nl.T[:k, 0], nl.T[:k, 1]))
+    assert keys == sorted(keys)
+    assert len(set(keys)) == k
+    for p in range(n):
+        ent = nl.csr_ent[nl.csr_start[p]:nl.csr_start[p + 1]]
+        ks = ent >> 1
+        assert np.all(np.diff(ks) >= 0)
+        for e in ent:
+            kk, role = e >> 1, e & 1
+            assert (nl.j[kk] if role else nl.i[kk]) == p
+
+
+@pytest.mark.parametrize("shear", [0.0, 0.3, -0.45])
+def test_matches_brute_force_random_and_sheared(shear):
+    rng = np.random.default_rng(1)
+    n = 150
+    r = rng.uniform(0.5e-3, 1.5e-3, n)
+    H = np.array([[0.04, shear * 0.04], [0.0, 0.035]])
+    s = rng.random((n, 2))
+    img = rng.integers(-3, 4, (n, 2))
+    skin = 0.4e-3
+    nl = nb.allocate(s, img, r, H, skin)
+    assert not nl.overflow and nl.meta[3] == 0  # cell-list path
+    assert _listed(nl) == nb.brute_force_pairs(s, img, r, H, skin)
+    _check_sorted_and_csr(nl, n)
+
+
+def test_small_cell_self_images():
+    # cell thinner than 3 cutoffs: all-image path, including a disc touching its own image
+    r = np.array([1.0e-3, 0.6e-3, 0.8e-3])
+    H = np.array([[2.2e-3, 0.5e-3], [0.0, 6e-3]])
+    s = np.array([[0.1, 0.2], [0.6, 0.5], [0.3, 0.8]])
+    img = np.zeros((3, 2), np.int64)
+    skin = 0.3e-3
+    nl = nb.allocate(s, img, r, H, skin)
+    assert nl.meta[3] == 1
+    ref = nb.brute_force_pairs(s, img, r, H, skin)
+    assert any(i == j for i, j, _, _ in ref)
+    assert _listed(nl) == ref
+    _check_sorted_and_csr(nl, 3)
+
+
+def test_overflow_flag_and_grow():
+    rng = np.random.default_rng(2)
+    n = 200
+    r = np.full(n, 1e-3)
+    H = np.diag([0.03, 0.03])
+    s = rng.random((n, 2))
+    img = np.zeros((n, 2), np.int64)
+    nl = nb.allocate(s, img, r, H, 1e-3, capacity=8)  # fixed capacity: grows internally until it fits
+    assert not nl.overflow
+    small = nb._empty(n, 8, nl.head.shape[0], 1e-3, 1e-3)
+    nb.update(small, s, img, r, H)
+    assert small.overflow
+    big = nb.grow(nl, s, img, r, H)
+    assert big.capacity > nl.capacity and _listed(big) == _listed(nl)
+
+
+def test_list_stays_valid_through_rebuilds_on_deforming_sheared_cell():
+    pos, r, H = random_gas(120, solid_fraction=0.5, seed=3)
+    H = H.copy()
+    H[0, 1] = 0.35 * H[0, 0]  # sheared cell (off-diagonal entry stays fixed)
+    rng = np.random.default_rng(4)
+    law = ContactLaw(KN, KT, 0.5, local_damping=0.1)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=0.2e-3,
+                     velocities=rng.normal(0, 0.5, (120, 2)))
+    ctrl = CellControl(("strain", "strain"), strain_rate=(20.0, -15.0))
+    rebuilds0 = sim._nl.meta[2]
+    for _ in range(15):
+        sim.run(400, ctrl, record_every=400)
+        nl = sim._nl
+        listed = _listed(nl)
+        # every pair within contact distance (+ the remaining skin margin, 0 here) must be listed
+        touching = nb.brute_force_pairs(sim._s, sim._img, r, sim.cell, 0.0)
+        assert touching <= listed
+        _check_sorted_and_csr(nl, 120)
+    assert sim._nl.meta[2] - rebuilds0 > 5  # the scene did rebuild many times
+    nl = sim._nl.copy()
+    nb.update(nl, sim._s, sim._img, r, sim.cell)
+    assert _listed(nl) == nb.brute_force_pairs(sim._s, sim._img, r, sim.cell, nl.skin)
+
+
+def test_spring_history_survives_rebuild():
+    rng = np.random.default_rng(5)
+    n = 60
+    r = rng.uniform(0.8e-3, 1.2e-3, n)
+    H = np.diag([0.02, 0.02])
+    s, img = wrap(rng.random((n, 2)))
+    nl = nb.allocate(s, img, r, H, 0.5e-3)
+    k = nl.n_pairs
+    nl.spring[:k] = rng.normal(size=(k, 2))
+    before = {key: tuple(sp) for key, sp in zip(sorted(_listed(nl)), nl.spring[:k])}
+    # wrap-invariance of the key: shift everything across the boundary, images compensate
+    s2, w = wrap(s + 0.5)
+    img2 = img + w
+    nb.update(nl, s2, img2, r, H)
+    after = {(int(a), int(b), int(c), int(d)): tuple(sp)
+             for a, b, (c, d), sp in zip(nl.i[:nl.n_pairs], nl.j[:nl.n_pairs], nl.T[:nl.n_pairs], nl.spring)}
+    assert set(after) == set(before)
+    for key in before:
+        assert after[key] == before[key]

@@ -1,0 +1,56 @@
+"""Critical time step estimate and instability detection."""
+import numpy as np
+import pytest
+
+from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation, critical_time_step
+
+from .helpers import D50, KN, KT, RHO, THICK
+
+CTRL = CellControl(("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(2.5e6, 0.0))
+
+
+def test_paper_values():
+    r = 0.5 * D50 * np.array([0.5, 1.0, 1.5])
+    dtc = critical_time_step(r, RHO, THICK, KN, KT)
+    m_min = RHO * np.pi * (0.25 * D50) ** 2 * THICK
+    assert dtc == pytest.approx(2 * np.sqrt(m_min / (5 * (2 * KN + 6 * KT))))
+    assert 1.7e-6 < dtc < 1.9e-6  # the paper's dt = 1e-6 s is ~0.56 x the estimate
+    # frictionless: reduces to 2 sqrt(m_min / (10 kn))
+    assert critical_time_step(r, RHO, THICK, KN, 0.0) == pytest.approx(2 * np.sqrt(m_min / (10 * KN)))
+
+
+def _agitated(packing, dt):
+    st = dict(packing)
+    st["velocities"] = np.random.default_rng(0).normal(0, 0.05, packing["velocities"].shape)
+    law = ContactLaw(KN, KT, 0.5)
+    return Simulation.from_state(st, density=RHO, thickness=THICK, law=law, dt=dt)
+
+
+def test_half_critical_is_stable(packing):
+    dtc = _agitated(packing, 1e-6).critical_time_step()
+    sim = _agitated(packing, 0.5 * dtc)
+    rec = sim.run(6000, CTRL, record_every=1000)
+    assert np.all(np.isfinite(rec["kinetic_energy"]))
+    assert rec["max_overlap"].max() < 0.05 * D50
+
+
+@pytest.mark.parametrize("factor", [4.0, 8.0])
+def test_large_dt_raises_before_nan(packing, factor):
+    dtc = _agitated(packing, 1e-6).critical_time_step()
+    sim = _agitated(packing, factor * dtc)
+    sim.run(10, CTRL, record_every=10)
+    good = sim.state()
+    with pytest.raises(InstabilityError) as ei:
+        sim.run(20000, CTRL, record_every=50)
+    err = ei.value
+    assert isinstance(err, RuntimeError)
+    assert err.cause in ("overlap", "non-finite", "jump")
+    assert err.step > good["step"]
+    assert (err.particle is not None) or (err.contact is not None)
+    assert "critical estimate" in str(err) and f"{factor:.2g} x" in str(err)
+    # rolled back to the start of the failing block: everything finite
+    st = sim.state()
+    for k, v in st.items():
+        if np.asarray(v).dtype.kind == "f":
+            assert np.all(np.isfinite(v)), k
+    assert st["step"] < err.step

@@ -1,0 +1,94 @@
+"""The command line: exit codes, bad input before any work, status reasons, diff, dvc.yaml."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def cli(*args, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=900)
+
+
+class TestBadInput:
+    @pytest.mark.parametrize("args,needle", [
+        (["all", "--config", "configs/absent.yaml"], "not found"),
+        (["all", "--config", "configs/smoke.yaml", "--set", "scene.d50=-1"], "scene.d50"),
+        (["all", "--config", "configs/smoke.yaml", "--set", "scene.partcles=10"], "scene.partcles: unknown field"),
+        (["all", "--config", "configs/smoke.yaml", "--set", "integration.dt=1e-3"], "critical estimate"),
+        (["run", "pakcing", "--config", "configs/smoke.yaml"], "invalid choice"),
+    ])
+    def test_exit_2_and_nothing_written(self, tmp_path, args, needle):
+        r = cli(*args, "--results", str(tmp_path / "res"))
+        assert r.returncode == 2, r.stderr
+        assert needle in r.stderr
+        assert not (tmp_path / "res").exists()
+
+    def test_diff_of_missing_file_exits_2(self, tmp_path):
+        r = cli("diff", str(tmp_path / "a.nc"), str(tmp_path / "b.nc"))
+        assert r.returncode == 2 and "no such artefact" in r.stderr
+
+    def test_truncated_upstream_artefact_is_rerun(self, smoke_results):
+        root, _ = smoke_results
+        import shutil
+        work = root.parent / "trunc"
+        shutil.copytree(root, work)
+        p = work / "smoke" / "packing.nc"
+        p.write_bytes(p.read_bytes()[:1000])
+        r = cli("status", "--config", "configs/smoke.yaml", "--results", str(work))
+        assert "packing        stale: artefact packing.nc was modified or truncated" in r.stdout
+        assert "consolidation  stale: input packing is stale" in r.stdout
+
+
+class TestStatusAndReruns:
+    def test_second_all_runs_nothing_and_status_is_fresh(self, smoke_results):
+        root, _ = smoke_results
+        r = cli("all", "--config", "configs/smoke.yaml", "--results", str(root))
+        assert r.returncode == 0
+        assert r.stderr.count("fresh, skipped") == 6 and "running" not in r.stderr
+        st = cli("status", "--config", "configs/smoke.yaml", "--results", str(root)).stdout
+        assert st.count(" fresh") == 6
+
+    def test_changed_packing_field_is_named(self, smoke_results):
+        root, _ = smoke_results
+        r = cli("status", "--config", "configs/smoke.yaml", "--set", "packing.pressure=3e5", "--results", str(root))
+        assert "packing        stale: config packing.pressure: 250000.0 -> 300000.0" in r.stdout
+        assert "consolidation  stale: input packing is stale" in r.stdout
+
+    def test_path_and_metrics(self, smoke_results):
+        root, _ = smoke_results
+        r = cli("path", "biaxial", "--config", "configs/smoke.yaml", "--results", str(root))
+        assert r.stdout.strip() == str(root / "smoke" / "biaxial.nc")
+        m = cli("metrics", "--json", "--config", "configs/smoke.yaml", "--results", str(root))
+        import json
+        metrics = json.loads(m.stdout)
+        assert set(metrics) == {"packing", "consolidation", "biaxial", "voidcells", "slip", "figures"}
+        assert abs(metrics["packing"]["cu_area"] - 1.69) < 0.02
+
+
+class TestDeterminismAndDiff:
+    def test_two_clean_runs_are_byte_identical(self, smoke_results):
+        root, root2 = smoke_results
+        for stage in ("packing", "consolidation", "biaxial", "voidcells", "slip", "figures"):
+            a, b = root / "smoke" / f"{stage}.nc", root2 / "smoke" / f"{stage}.nc"
+            assert a.read_bytes() == b.read_bytes(), stage
+            assert cli("diff", str(a), str(b)).returncode == 0
+        for fig in (root / "smoke" / "figures").iterdir():
+            assert fig.read_bytes() == (root2 / "smoke" / "figures" / fig.name).read_bytes(), fig.name
+
+    def test_different_seed_differs(self, smoke_results, tmp_path):
+        root, _ = smoke_results
+        r = cli("run", "packing", "--config", "configs/smoke.yaml", "--set", "scene.seed=2",
+                "--results", str(tmp_path))
+        assert r.returncode == 0, r.stderr
+        d = cli("diff", str(root / "smoke" / "packing.nc"), str(tmp_path / "smoke" / "packing.nc"))
+        assert d.returncode == 1 and "variable positions" in d.stdout and "attribute config" in d.stdout
+
+
+class TestDvcYaml:
+    def test_committed_dvc_yaml_is_current(self):
+        r = cli("dvc-yaml", "--check")
+        assert r.returncode == 0, r.stderr

@@ -1,0 +1,104 @@
+"""Config loading: defaults, extends, overrides, and a clear error for every bad input."""
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline.config import ConfigError, PipelineConfig, build_config, load_config
+
+REPO_CONFIGS = __import__("pathlib").Path(__file__).resolve().parents[2] / "configs"
+
+
+def write(tmp_path, text, name="c.yaml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+class TestLoad:
+    def test_paper_config_holds_the_paper_values(self):
+        cfg = load_config(REPO_CONFIGS / "paper.yaml")
+        assert cfg.name == "paper"
+        assert cfg.scene.particles == 4000 and cfg.scene.density == 2.0e3
+        assert cfg.contact.kn == 2.5e8 and cfg.contact.kt_over_kn == 0.25 and cfg.contact.friction == 0.5
+        assert cfg.integration.dt == 1e-6 and cfg.scene.uniformity_coefficient == 1.69
+        assert 0 < cfg.dt_ratio <= cfg.integration.max_dt_fraction
+
+    def test_paper_config_lists_every_section(self):
+        # dvc.yaml tracks each section of configs/paper.yaml as params: none may be left implicit
+        import yaml
+        data = yaml.safe_load((REPO_CONFIGS / "paper.yaml").read_text())
+        assert set(data) == set(PipelineConfig.model_fields) - {"name"}
+
+    def test_smoke_extends_paper_and_takes_its_own_name(self):
+        cfg = load_config(REPO_CONFIGS / "smoke.yaml")
+        assert cfg.name == "smoke" and cfg.scene.particles == 300 and cfg.contact.kn == 2.5e8
+
+    def test_study_config_is_a_few_lines(self, tmp_path):
+        base = write(tmp_path, "scene:\n  particles: 500\n", "base.yaml")
+        p = write(tmp_path, f"extends: {base.name}\ncontact:\n  friction: 0.3\n", "study.yaml")
+        cfg = load_config(p)
+        assert (cfg.name, cfg.scene.particles, cfg.contact.friction) == ("study", 500, 0.3)
+
+    def test_set_override(self):
+        cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed=7", "contact.friction=0.25"])
+        assert cfg.scene.seed == 7 and cfg.contact.friction == 0.25
+
+
+BAD = [
+    ("scene:\n  particls: 10\n", "scene.particls: unknown field"),
+    ("scence:\n  particles: 10\n", "scence: unknown field"),
+    ("scene:\n  particles: many\n", "scene.particles"),
+    ("scene:\n  d50: -1.0e-3\n", "scene.d50"),
+    ("scene:\n  particles: 3\n", "scene.particles"),
+    ("scene:\n  uniformity_coefficient: 2.9\n", "choose"),
+    ("scene:\n  d_min_ratio: 0.6\n", "d_min_ratio + d_max_ratio"),
+    ("contact:\n  kn: 0\n", "contact.kn"),
+    ("contact:\n  friction: -0.1\n", "contact.friction"),
+    ("scene:\n  density: .nan\n", "scene.density"),
+    ("integration:\n  dt: .inf\n", "integration.dt"),
+    ("integration:\n  dt: 1.0e-4\n", "critical estimate"),
+    ("biaxial:\n  final_axial_strain: 1.0\n", "biaxial.final_axial_strain"),
+    ("slip:\n  strains: [0.01]\n", "slip.strains"),
+    ("- a\n- b\n", "top level must be a mapping"),
+    ("scene: [unclosed\n", "YAML syntax error"),
+    ("extends: nowhere.yaml\n", "extends a missing file"),
+]
+
+
+class TestBadInput:
+    @pytest.mark.parametrize("text,needle", BAD)
+    def test_error_names_the_field(self, tmp_path, text, needle):
+        with pytest.raises(ConfigError, match=needle.replace("+", r"\+").replace("[", r"\[")):
+            load_config(write(tmp_path, text))
+
+    def test_missing_file(self, tmp_path):
+        with pytest.raises(ConfigError, match="not found"):
+            load_config(tmp_path / "absent.yaml")
+
+    def test_bad_override(self):
+        with pytest.raises(ConfigError, match="expected section.field=value"):
+            load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed"])
+
+    def test_unstable_dt_allowed_explicitly(self, tmp_path):
+        p = write(tmp_path, "integration:\n  dt: 1.0e-5\n  allow_unstable_dt: true\n")
+        assert load_config(p).dt_ratio > 1
+
+
+_values = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.floats(allow_nan=True),
+                    st.text(max_size=8), st.lists(st.integers(), max_size=3))
+_sections = st.sampled_from(["scene", "contact", "integration", "packing", "biaxial", "slip", "bogus"])
+_fields = st.sampled_from(["particles", "d50", "kn", "dt", "friction", "seed", "strains", "x", "pressure"])
+
+
+class TestFuzz:
+    @settings(max_examples=150, deadline=None)
+    @given(st.dictionaries(_sections, st.one_of(_values, st.dictionaries(_fields, _values, max_size=3)), max_size=3))
+    def test_random_configs_validate_or_raise_config_error(self, data):
+        try:
+            cfg = build_config({"name": "fuzz", **data})
+        except ConfigError as exc:
+            assert str(exc)
+        else:
+            assert math.isfinite(cfg.integration.dt) and cfg.scene.particles >= 16

@@ -1,0 +1,150 @@
+"""Cache keys invalidate exactly what they should; a crash never leaves a stage falsely fresh."""
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.artefacts import var
+from pipeline.config import build_config
+from pipeline.graph import Graph, Stage, StageOutput
+
+CALLS: list[str] = []
+
+
+def compute_a(cfg, inputs):
+    CALLS.append("a")
+    ds = xr.Dataset({"x": var(("n",), np.arange(3.0) * cfg.scene.seed, "m", "a value")})
+    return StageOutput(ds, {"seed": cfg.scene.seed})
+
+
+def compute_b(cfg, inputs):
+    CALLS.append("b")
+    ds = xr.Dataset({"y": var(("n",), inputs["a"].x.values + cfg.slip.beta_deg, "m", "b value")})
+    return StageOutput(ds, {}, files={"fig.txt": b"figure"})
+
+
+def compute_c(cfg, inputs):
+    CALLS.append("c")
+    ds = xr.Dataset({"z": var((), cfg.figures.dpi, "1", "c value")})
+    return StageOutput(ds, {})
+
+
+def explode(cfg, inputs):
+    raise RuntimeError("boom")
+
+
+@pytest.fixture
+def scene(tmp_path):
+    code = {k: tmp_path / f"code_{k}.py" for k in "abc"}
+    for k, p in code.items():
+        p.write_text(f"# {k}\n")
+    stages = [
+        Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:compute_a", (str(code["a"]),)),
+        Stage("b", "second", ("slip",), ("a",), "tests.pipeline.test_graph:compute_b", (str(code["b"]),),
+              extra_folder="figs"),
+        Stage("c", "independent of a", ("figures",), (), "tests.pipeline.test_graph:compute_c", (str(code["c"]),)),
+    ]
+
+    def make(**sections):
+        data = {"name": "t", **sections}
+        return Graph(stages, build_config(data), tmp_path / "results", log=lambda m: None)
+
+    CALLS.clear()
+    return make, code
+
+
+def run_all(g):
+    for name in g.order:
+        g.run(name)
+
+
+class TestFreshness:
+    def test_second_run_executes_nothing(self, scene):
+        make, _ = scene
+        g = make()
+        run_all(g)
+        assert CALLS == ["a", "b", "c"]
+        CALLS.clear()
+        run_all(make())
+        assert CALLS == []
+        assert all(make().status(n)[0] == "fresh" for n in "abc")
+
+    def test_config_change_names_the_field_and_reruns_downstream_only(self, scene):
+        make, _ = scene
+        run_all(make())
+        CALLS.clear()
+        g = make(scene={"seed": 7})
+        state, reasons = g.status("a")
+        assert state == "stale" and any("scene.seed" in r for r in reasons)
+        assert g.status("c")[0] == "fresh"
+        run_all(g)
+        assert CALLS == ["a", "b"]
+
+    def test_downstream_section_change_leaves_upstream_alone(self, scene):
+        make, _ = scene
+        run_all(make())
+        CALLS.clear()
+        run_all(make(slip={"beta_deg": 30.0}))
+        assert CALLS == ["b"]
+
+    def test_upstream_code_change_reruns_downstream_not_siblings(self, scene):
+        make, code = scene
+        run_all(make())
+        CALLS.clear()
+        code["a"].write_text("# a, edited comment\n")
+        g = make()
+        assert any("code" in r and "code_a.py" in r for r in g.status("a")[1])
+        run_all(g)
+        # a's artefact records its code version, so its hash changes and b follows; c does not
+        assert CALLS == ["a", "b"]
+
+    def test_code_change_invalidates_its_stage(self, scene):
+        make, code = scene
+        run_all(make())
+        CALLS.clear()
+        code["b"].write_text("# b v2\n")
+        run_all(make())
+        assert CALLS == ["b"]
+
+    def test_modified_artefact_is_detected_and_rerun(self, scene):
+        make, _ = scene
+        g = make()
+        run_all(g)
+        p = g.artefact_path("a")
+        p.write_bytes(p.read_bytes()[:-10])
+        state, reasons = make().status("a")
+        assert state == "stale" and "hash mismatch" in reasons[0]
+        CALLS.clear()
+        run_all(make())
+        assert CALLS == ["a"]
+
+
+class TestOutputs:
+    def test_artefact_attributes_are_self_describing(self, scene):
+        make, _ = scene
+        g = make()
+        run_all(g)
+        with xr.open_dataset(g.artefact_path("b")) as ds:
+            assert ds.attrs["schema_version"] == 1 and ds.attrs["stage"] == "b"
+            assert json.loads(ds.attrs["config"]) == {"slip": g.config.model_dump(mode="json")["slip"]}
+            assert set(json.loads(ds.attrs["upstream_sha256"])) == {"a"}
+            assert ds.attrs["code_version"].startswith("0.1.0+code.")
+        assert (g.folder / "figs" / "fig.txt").read_bytes() == b"figure"
+        assert json.loads(g.metrics_path("a").read_text())["seed"] == 1
+
+    def test_failed_stage_leaves_no_artefact_and_no_stamp(self, scene, tmp_path):
+        make, code = scene
+        g = make()
+        bad = Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:explode", (str(code["a"]),))
+        g2 = Graph([bad], g.config, tmp_path / "results", log=lambda m: None)
+        with pytest.raises(RuntimeError, match="boom"):
+            g2.run("a")
+        assert not g2.artefact_path("a").exists() and not g2.stamp_path("a").exists()
+        assert not list(g2.folder.glob(".*.tmp"))
+
+    def test_input_declared_out_of_order_is_refused(self, scene):
+        make, code = scene
+        cfg = make().config
+        with pytest.raises(ValueError, match="not declared before"):
+            Graph([Stage("b", "", (), ("a",), "x:y", ())], cfg)

@@ -1,0 +1,65 @@
+"""The rule that picks (a) initial loading, (b) peak, (c) softening from the stress-ratio curve."""
+import numpy as np
+import pytest
+import xarray as xr
+
+from pipeline.config import build_config
+from stages.slip import stage_strains
+
+
+def curve():
+    eps = np.linspace(0, 0.2, 2001)
+    # rises to 2.4 at 2 %, softens to a critical 1.8
+    r = np.where(eps < 0.02, 1 + 1.4 * np.sin(np.pi / 2 * eps / 0.02), 1.8 + 0.6 * np.exp(-(eps - 0.02) / 0.02))
+    ds = xr.Dataset({"axial_strain": ("record", eps), "stress_ratio": ("record", r)})
+    ds.attrs["critical_state_from_strain"] = 0.12
+    return ds, eps, r
+
+
+class TestStageStrains:
+    def test_rules(self):
+        ds, eps, r = curve()
+        a, b, c = stage_strains(build_config({"name": "t"}), ds)
+        assert b == pytest.approx(0.02, abs=1e-4)
+        # (a): sin(pi/2 x) = 0.4 -> x = 2/pi asin(0.4)
+        assert a == pytest.approx(0.02 * 2 / np.pi * np.arcsin(0.4), abs=2e-4)
+        # (c): 2.4 - 0.5 * (2.4 - 1.8) = 2.1 reached at 0.02 + 0.02 ln 2
+        assert c == pytest.approx(0.02 + 0.02 * np.log(2), abs=2e-4)
+
+    def test_explicit_strains_win(self):
+        ds, _, _ = curve()
+        cfg = build_config({"name": "t", "slip": {"strains": [0.001, 0.02, 0.05]}})
+        assert stage_strains(cfg, ds) == [0.001, 0.02, 0.05]
+
+
+class TestPeriodicOriginInvariance:
+    """Moving the periodic origin re-wraps discs and changes every image shift, but not the physics:
+    each void cell keeps its velocity gradient (this catches a wrong image term in the increments)."""
+
+    def test_cell_gradients_do_not_depend_on_the_origin(self, smoke_results):
+        from pipeline.voidcells import extract_void_cells, velocity_gradients
+        from stages.slip import displacement_increment
+        b = xr.load_dataset(smoke_results[0] / "smoke" / "biaxial.nc")
+        pair = b.sizes["pair"] - 1
+        k1, k2 = int(b.pair_first[pair]), int(b.pair_second[pair])
+        h1, h2 = b.snapshot_cell.values[k1], b.snapshot_cell.values[k2]
+        lo, hi = b.pair_contact_offset.values[pair: pair + 2]
+        ci, cj, cs = b.contact_i.values[lo:hi], b.contact_j.values[lo:hi], b.contact_shift.values[lo:hi]
+
+        def gradients(origin):
+            def rewrap(k):
+                t = b.snapshot_reduced.values[k] + origin
+                fl = np.floor(t)
+                return t - fl, b.snapshot_images.values[k] + fl.astype(np.int64), fl.astype(np.int64)
+            s1, n1, fl1 = rewrap(k1)
+            s2, n2, _ = rewrap(k2)
+            x1 = s1 @ h1.T
+            cells = extract_void_cells(x1, b.radius.values, h1, ci, cj, cs + fl1[cj] - fl1[ci])
+            lbar = velocity_gradients(cells, x1, h1, displacement_increment(s1, n1, s2, n2, h1, h2), h2 - h1)
+            keys = [frozenset(cells.vertices[cells.offsets[f]:cells.offsets[f + 1]]) for f in range(cells.n_faces)]
+            return dict(zip(keys, lbar))
+
+        a, c = gradients(np.zeros(2)), gradients(np.array([0.5, 0.37]))
+        assert set(a) == set(c)
+        scale = max(np.abs(v).max() for v in a.values())
+        assert max(np.abs(a[k] - c[k]).max() for k in a) < 1e-9 * scale

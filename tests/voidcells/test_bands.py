@@ -1,0 +1,93 @@
+"""Tests of pipeline.voidcells.bands: band orientation of synthetic striped fields."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline.voidcells import band_orientation, extract_void_cells, rasterize
+
+from ._packings import contacts, large_packing, square_lattice, wrap
+
+
+def _cells(sheared=False):
+    x, r, H, ci, cj, cs = large_packing(1000, seed=2)
+    if sheared:  # the same periodic packing described by a sheared cell
+        H = np.array([[H[0, 0], H[0, 0]], [0.0, H[1, 1]]])
+        x = wrap(x, H)
+        ci, cj, cs = contacts(x, r, H)
+    return extract_void_cells(x, r, H, ci, cj, cs)
+
+
+@pytest.fixture(scope="module")
+def cells():
+    return _cells()
+
+
+def stripes(c, theta_deg, wavelength, amp=1.0, square=False):
+    n = np.array([-np.sin(np.deg2rad(theta_deg)), np.cos(np.deg2rad(theta_deg))])
+    v = np.cos(2 * np.pi * (c.centroid @ n) / wavelength)
+    return amp * (np.sign(v) if square else v)
+
+
+def angdiff(a, b):
+    return abs((a - b + 90) % 180 - 90)
+
+
+class TestBandOrientation:
+    @pytest.mark.parametrize("theta", [30.0, -50.0])
+    @pytest.mark.parametrize("noise", [0.0, 1.0])
+    def test_recovers_striped_field(self, cells, theta, noise):
+        rng = np.random.default_rng(int(theta) + 100)
+        L = np.sqrt(np.linalg.det(cells.cell))
+        phi = stripes(cells, theta, L / 5) + noise * rng.standard_normal(cells.n_faces)
+        ang, unc = band_orientation(cells, phi)
+        assert -90 < ang <= 90
+        assert angdiff(ang, theta) <= unc
+        assert unc < 15
+
+    def test_square_wave_stripes(self, cells):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        ang, unc = band_orientation(cells, stripes(cells, 30.0, L / 4, square=True))
+        assert angdiff(ang, 30.0) <= unc
+
+    def test_dominant_of_two_families_and_angle_range(self, cells):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        phi = stripes(cells, 30.0, L / 5) + 0.5 * stripes(cells, -50.0, L / 4)
+        ang, unc = band_orientation(cells, phi)
+        assert angdiff(ang, 30.0) <= unc
+        ang2, unc2 = band_orientation(cells, phi, angle_range=(-90, 0))
+        assert angdiff(ang2, -50.0) <= unc2
+
+    def test_sheared_cell_description(self):
+        c = _cells(sheared=True)
+        L = c.cell[1, 1]
+        for theta in (30.0, -50.0):
+            ang, unc = band_orientation(c, stripes(c, theta, L / 5))
+            assert angdiff(ang, theta) <= unc
+
+    def test_details(self, cells):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        ang, unc, d = band_orientation(cells, stripes(cells, 30.0, L / 5), return_details=True)
+        assert np.isclose(d["peak_wavelength"], L / 5, rtol=0.15)
+        assert d["angles_deg"][np.argmax(d["angular_spectrum"])] == pytest.approx(ang, abs=3)
+        assert np.isclose(unc, np.hypot(d["peak_width_deg"], d["resolution_deg"]))
+
+    @settings(max_examples=8, deadline=None)
+    @given(theta=st.floats(-89.0, 90.0))
+    def test_any_angle(self, cells, theta):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        ang, unc = band_orientation(cells, stripes(cells, theta, L / 6))
+        assert angdiff(ang, theta) <= unc
+
+    def test_constant_field_raises(self, cells):
+        with pytest.raises(ValueError):
+            band_orientation(cells, np.ones(cells.n_faces))
+
+
+class TestRasterize:
+    def test_equal_cells_get_equal_pixel_counts(self):
+        x, r, H = square_lattice(4, 4)
+        c = extract_void_cells(x, r, H, *contacts(x, r, H))
+        # grid of 2 x 2 pixels per cell, offset from the cell centres: exact assignment
+        img = rasterize(c.centroid + 1e-9, np.arange(c.n_faces), H, (8, 8))
+        assert np.all(np.bincount(img.astype(int).ravel(), minlength=16) == 4)
