@@ -25,7 +25,7 @@ integration:
   track_energy: true            # the energy balance is reported for the paper scene
 packing:
   initial_solid_fraction: 0.45  # open: a random gas well below jamming, placed without overlap
-  pressure: 2.5e5               # open: a tenth of the confining stress: jammed, small overlaps
+  pressure: 2.5e5               # open: a twelfth of the confining stress: jammed, small overlaps
   local_damping: 0.7            # open: PFC's default for fast quasi-static compaction
   servo_gain: 2.0e-2
   max_strain_rate: 20.0
@@ -34,8 +34,8 @@ packing:
   max_steps: 400000
   check_every: 500
 consolidation:
-  confining_stress: 2.5e6       # open: gives the paper's mean overlap 1.0e-2 d50 with kn = 2.5e8 N/m
-  compaction_friction: 0.0      # open: frictionless compaction reaches the paper's dense e0 = 0.15
+  confining_stress: 3.0e6       # open: with the friction below, gives e0 = 0.151 and mean overlap 1.02e-2 d50 (README scan)
+  compaction_friction: 0.05     # open: near-frictionless compaction: dense, and e0 and overlap both on the paper's values
   local_damping: 0.7            # open: equilibrium quickly; switched off for loading
   servo_gain: 2.0e-2
   max_strain_rate: 5.0

@@ -35,6 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     sp = with_config(sub.add_parser("run", help="run one stage and what it needs"))
     sp.add_argument("stage", choices=_stage_names())
     sp.add_argument("--force", action="store_true", help="re-run the stage even if fresh")
+    sp = with_config(sub.add_parser("study", help="run a study (cached like a stage): accuracy or stability"))
+    sp.add_argument("name", choices=["accuracy", "stability"])
+    sp.add_argument("--force", action="store_true", help="re-run even if fresh")
+    from pipeline import sweep
+    sweep.add_arguments(sub.add_parser("sweep", help="run a parameter sweep (Dask distributed)"))
     with_config(sub.add_parser("status", help="fresh / stale (why) / missing per stage"))
     sp = with_config(sub.add_parser("path", help="print a stage's artefact path"))
     sp.add_argument("stage", choices=_stage_names())
@@ -51,17 +56,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _graph(args):
+def _graph(args, with_studies: bool = False):
     from pipeline.config import load_config
     from pipeline.graph import Graph
-    from stages import STAGES
+    from stages import STAGES, STUDIES
     cfg = load_config(args.config, args.overrides)
-    return Graph(STAGES, cfg, args.results)
+    return Graph(STAGES + (STUDIES if with_studies else []), cfg, args.results)
 
 
-def _cmd_run(args, targets: list[str]) -> int:
+def _cmd_run(args, targets: list[str], with_studies: bool = False) -> int:
     from pipeline.lock import folder_lock
-    graph = _graph(args)
+    graph = _graph(args, with_studies)
     with folder_lock(graph.folder):
         for t in targets:
             graph.run(t, force=getattr(args, "force", False))
@@ -128,6 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args, [_stage_names()[-1]])
         if args.command == "run":
             return _cmd_run(args, [args.stage])
+        if args.command == "study":
+            return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
+        if args.command == "sweep":
+            from pipeline import sweep
+            return sweep.main(args)
         if args.command == "status":
             return _cmd_status(args)
         if args.command == "path":

@@ -86,8 +86,8 @@ class PackingConfig(Section):
 class ConsolidationConfig(Section):
     """Isotropic consolidation to the confining stress, then equilibrium with the paper's friction."""
 
-    confining_stress: float = Field(2.5e6, gt=0, description="isotropic target stress sigma11 = sigma22 [Pa]")
-    compaction_friction: float = Field(0.0, ge=0, le=1e6,
+    confining_stress: float = Field(3.0e6, gt=0, description="isotropic target stress sigma11 = sigma22 [Pa]")
+    compaction_friction: float = Field(0.05, ge=0, le=1e6,
                                        description="friction while compressing; the paper's mu is switched on after [1]")
     local_damping: float = Field(0.7, ge=0, lt=1.0, description="Cundall damping while consolidating [1]")
     servo_gain: float = Field(2e-2, gt=0, le=1.0, description="stress servo gain [1]")

@@ -19,6 +19,7 @@ shuffled with the seed; positions carry the randomness of the packing.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import optimize, stats
@@ -79,22 +80,43 @@ def _cu_of_shape(shape: float, d_min_ratio: float, d_max_ratio: float, weighting
     return grading_summary(g.quantile(np.linspace(0.0, 1.0, n_eval)))[f"cu_{weighting}"]
 
 
+_SCAN = np.exp(np.linspace(np.log(_SHAPE_BOUNDS[0]), np.log(_SHAPE_BOUNDS[1]), 61))
+
+
+@lru_cache(maxsize=64)
+def _scan_cached(d_min_ratio: float, d_max_ratio: float, weighting: str) -> tuple[float, ...]:
+    return tuple(_cu_of_shape(a, d_min_ratio, d_max_ratio, weighting, n_eval=1001) for a in _SCAN)
+
+
+def _scan(d_min_ratio: float, d_max_ratio: float, weighting: str) -> np.ndarray:
+    return np.array(_scan_cached(float(d_min_ratio), float(d_max_ratio), weighting))
+
+
 def achievable_cu(d_min_ratio: float, d_max_ratio: float, weighting: str) -> tuple[float, float]:
-    """Range of Cu that the Beta family can produce on this size range and weighting."""
-    lo = _cu_of_shape(_SHAPE_BOUNDS[1], d_min_ratio, d_max_ratio, weighting)
-    hi = _cu_of_shape(_SHAPE_BOUNDS[0], d_min_ratio, d_max_ratio, weighting)
-    return lo, hi
+    """Range of Cu that the Beta family can produce on this size range and weighting.
+
+    Cu(a) is not monotonic for wide ranges under area weighting (two far-apart modes put
+    almost all the area in the large one), so the range comes from a scan over a.
+    """
+    cu = _scan(d_min_ratio, d_max_ratio, weighting)
+    return float(cu.min()), float(cu.max())
 
 
 def fit_grading(d50: float, d_min_ratio: float, d_max_ratio: float, cu: float,
                 weighting: str) -> Grading:
-    """Fit the Beta shape so that Cu = d60/d10 under ``weighting``; raises ValueError if impossible."""
-    lo, hi = achievable_cu(d_min_ratio, d_max_ratio, weighting)
-    if not lo < cu < hi:
+    """Fit the Beta shape so that Cu = d60/d10 under ``weighting``; raises ValueError if impossible.
+
+    Of several solutions, the one with the shape nearest the uniform law (a = 1) is taken.
+    """
+    scan = _scan(d_min_ratio, d_max_ratio, weighting) - cu
+    brackets = [k for k in range(len(_SCAN) - 1) if scan[k] == 0 or scan[k] * scan[k + 1] < 0]
+    if not brackets:
+        lo, hi = cu + scan.min(), cu + scan.max()
         raise ValueError(
             f"uniformity coefficient {cu} cannot be produced with sizes "
             f"{d_min_ratio}..{d_max_ratio} d50 ({weighting} weighting): valid range is "
             f"{lo:.3f} < Cu < {hi:.3f}")
+    k = min(brackets, key=lambda k: abs(np.log(_SCAN[k]) + np.log(_SCAN[k + 1])))
     f = lambda loga: _cu_of_shape(float(np.exp(loga)), d_min_ratio, d_max_ratio, weighting) - cu  # noqa: E731
-    loga = optimize.brentq(f, np.log(_SHAPE_BOUNDS[0]), np.log(_SHAPE_BOUNDS[1]), xtol=1e-10)
+    loga = optimize.brentq(f, np.log(_SCAN[k]), np.log(_SCAN[k + 1]), xtol=1e-10)
     return Grading(d50, d_min_ratio, d_max_ratio, float(np.exp(loga)))

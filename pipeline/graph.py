@@ -89,7 +89,9 @@ class Graph:
     """Stages in dependency order, bound to one config and one results folder."""
 
     def __init__(self, stages: list[Stage], config: PipelineConfig, results_root: str | Path = "results",
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, shared_cache: str | Path | None = None):
+        """``shared_cache``: a folder of finished stage outputs keyed by cache key, shared between
+        configs (a parameter sweep): a stage whose key is there is copied, not recomputed."""
         names = [s.name for s in stages]
         for s in stages:
             for i in s.inputs:
@@ -100,6 +102,7 @@ class Graph:
         self.config = config
         self.folder = Path(results_root) / config.name
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+        self.shared_cache = Path(shared_cache) if shared_cache else None
 
     # ---------------------------------------------------------------- paths
     def artefact_path(self, name: str) -> Path:
@@ -195,8 +198,12 @@ class Graph:
                 self.log(f"[{name}] fresh, skipped")
                 continue
             why = "; ".join(reasons[:3]) + (" ..." if len(reasons) > 3 else "")
+            if self._restore_shared(name):
+                self.log(f"[{name}] {state}: {why} -> copied from the shared cache")
+                continue
             self.log(f"[{name}] {state}: {why} -> running")
             self._execute(name)
+            self._store_shared(name)
             ran = True
         return ran
 
@@ -225,6 +232,42 @@ class Graph:
         atomic_write_json(self.metrics_path(name), metrics)
         atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest})
         self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")
+
+    # ---------------------------------------------------------------- shared cache
+    def _shared_entry(self, name: str) -> Path | None:
+        if self.shared_cache is None:
+            return None
+        return self.shared_cache / name / self.key_of(self.key_parts(name))
+
+    def _store_shared(self, name: str) -> None:
+        entry = self._shared_entry(name)
+        if entry is None or (entry / "stamp.json").is_file():
+            return
+        atomic_write_bytes(entry / "artefact.nc", self.artefact_path(name).read_bytes())
+        atomic_write_bytes(entry / "metrics.json", self.metrics_path(name).read_bytes())
+        extra = self.extra_path(name)
+        if extra is not None and extra.is_dir():
+            for f in sorted(extra.rglob("*")):
+                if f.is_file():
+                    atomic_write_bytes(entry / "extra" / f.relative_to(extra), f.read_bytes())
+        atomic_write_bytes(entry / "stamp.json", self.stamp_path(name).read_bytes())  # last: marks it complete
+
+    def _restore_shared(self, name: str) -> bool:
+        entry = self._shared_entry(name)
+        if entry is None or not (entry / "stamp.json").is_file():
+            return False
+        stamp = json.loads((entry / "stamp.json").read_text())
+        if sha256_file(entry / "artefact.nc") != stamp["sha256"]:
+            self.log(f"[{name}] shared cache entry {entry} is damaged; recomputing")
+            return False
+        atomic_write_bytes(self.artefact_path(name), (entry / "artefact.nc").read_bytes())
+        if (entry / "extra").is_dir():
+            for f in sorted((entry / "extra").rglob("*")):
+                if f.is_file():
+                    atomic_write_bytes(self.extra_path(name) / f.relative_to(entry / "extra"), f.read_bytes())
+        atomic_write_bytes(self.metrics_path(name), (entry / "metrics.json").read_bytes())
+        atomic_write_bytes(self.stamp_path(name), (entry / "stamp.json").read_bytes())
+        return True
 
     def metrics(self) -> dict[str, dict[str, Any]]:
         out = {}

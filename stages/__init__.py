@@ -36,3 +36,15 @@ STAGES: list[Stage] = [
 ]
 
 STAGE_NAMES = [s.name for s in STAGES]
+
+#: Studies: cached like stages, run by ``python -m pipeline study NAME``, not part of ``all``.
+_SIM = ("scene", "contact", "integration", "packing", "consolidation", "biaxial")
+_SIM_CODE = ("stages/packing.py", "stages/consolidation.py", "stages/biaxial.py", "pipeline/grading.py") + _COMMON + _ENGINE
+STUDIES: list[Stage] = [
+    Stage("study_accuracy", "error against run time over loading rate and dt, with the seed spread",
+          sections=_SIM, inputs=("consolidation",), compute="pipeline.study:accuracy",
+          code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_accuracy"),
+    Stage("study_stability", "stiff and extreme scenes: stable, or stopped with a message",
+          sections=_SIM, inputs=(), compute="pipeline.study:stability",
+          code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_stability"),
+]

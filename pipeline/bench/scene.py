@@ -67,3 +67,21 @@ def hex_scene(n_side: int, d50: float = 4e-3, overlap: float = 0.01, seed: int =
     pos[:, 1] = np.mod(pos[:, 1], ly)
     cell = np.diag([lx, ly]).astype(np.float64)
     return pos, radii, cell
+
+
+def tile_scene(positions, radii, cell, nx: int, ny: int):
+    """Periodic copies of a rectangular-cell scene, nx by ny (e.g. 4 x 4 turns 4000 discs into 64000).
+
+    The tiled scene has the same contacts and overlaps as the original (it is the same periodic
+    medium), so it is a fair way to time a larger system built from a consolidated packing.
+    Returns positions (nx ny N, 2), radii (nx ny N,), cell diag(nx Lx, ny Ly).
+    """
+    H = np.asarray(cell, dtype=np.float64)
+    if H[0, 1] != 0.0 or H[1, 0] != 0.0:
+        raise ValueError("only rectangular cells can be tiled")
+    lx, ly = H[0, 0], H[1, 1]
+    p = np.mod(np.asarray(positions, dtype=np.float64), [lx, ly])
+    r = np.asarray(radii, dtype=np.float64)
+    shifts = np.array([(i * lx, j * ly) for j in range(ny) for i in range(nx)])
+    pos = (p[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
+    return pos, np.tile(r, nx * ny), np.diag([nx * lx, ny * ly])

@@ -43,10 +43,14 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
     """
-    M[0, 0] = 0.0
-    M[0, 1] = 0.0
-    M[1, 0] = 0.0
-    M[1, 1] = 0.0
+    # local accumulators: no stores to aliased arrays inside the loop
+    m00 = 0.0
+    m01 = 0.0
+    m10 = 0.0
+    m11 = 0.0
+    e_fr = 0.0
+    e_vn = 0.0
+    e_vt = 0.0
     bad = -1
     for k in range(npair):
         i = pi[k]
@@ -64,8 +68,9 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
                 spring[k, 1] = 0.0
             continue
         dist = np.sqrt(d2)
-        nx = bx / dist
-        ny = by / dist
+        inv_d = 1.0 / dist
+        nx = bx * inv_d
+        ny = by * inv_d
         ov = rr - dist
         if bad < 0 and ov > overlap_frac * min(r[i], r[j]):
             bad = k
@@ -89,7 +94,7 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
                 if fnt < 0.0:
                     fnt = 0.0
                 if track:
-                    energy[E_VISC_N] += -(fnt - fel) * vn * dt
+                    e_vn -= (fnt - fel) * vn * dt
             if has_friction:
                 ax = spring[k, 0]
                 ay = spring[k, 1]
@@ -116,7 +121,7 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
                 if s2 > cap * cap:
                     sm = np.sqrt(s2)
                     if track:
-                        energy[E_FRICTION] += (sm - cap) * ((ax * sx + ay * sy) / sm + cap) / (2.0 * kt)
+                        e_fr += (sm - cap) * ((ax * sx + ay * sy) / sm + cap) / (2.0 * kt)
                     sx *= cap / sm
                     sy *= cap / sm
                     ftx = sx
@@ -129,7 +134,7 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
                         ftx -= ct * dtx
                         fty -= ct * dty
                         if track:
-                            energy[E_VISC_T] += ct * (dtx * dtx + dty * dty) * dt
+                            e_vt += ct * (dtx * dtx + dty * dty) * dt
                 spring[k, 0] = sx
                 spring[k, 1] = sy
         elif has_friction:
@@ -154,8 +159,16 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
         delta[k] = ov
         fn[k] = fnt
         inc[k] = 1
-        M[0, 0] += fx * dx
-        M[0, 1] += fx * dy
-        M[1, 0] += fy * dx
-        M[1, 1] += fy * dy
+        m00 += fx * dx
+        m01 += fx * dy
+        m10 += fy * dx
+        m11 += fy * dy
+    M[0, 0] = m00
+    M[0, 1] = m01
+    M[1, 0] = m10
+    M[1, 1] = m11
+    if track:
+        energy[E_FRICTION] += e_fr
+        energy[E_VISC_N] += e_vn
+        energy[E_VISC_T] += e_vt
     return bad

@@ -4,7 +4,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import integrate as _int
-from .contact import (ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
+from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_forces)
 from .measure import contact_stats, stress as _stress
 from .neighbours import allocate, grow
@@ -68,6 +68,7 @@ _ENERGY_KEYS = {"boundary_work": E_WORK, "friction_dissipation": E_FRICTION,
 
 _OVERLAP_FRACTION = 0.5  # overlap beyond this fraction of the smaller radius = instability
 _JUMP_FRACTION = 0.5     # a disc moving more than this fraction of its radius in one step = instability
+_ENERGY_TOLERANCE = 0.1  # energy created in one block, as a fraction of the energy scale = instability
 
 
 class Simulation:
@@ -136,6 +137,7 @@ class Simulation:
         self._law_arr = law.as_array()
         M_static = self._static_forces()
         self._M = M_static if M is None else np.array(M, np.float64).reshape(2, 2)
+        self._residual_ref = None
 
     @staticmethod
     def _sorted_history(ci, cj, T, sp):
@@ -241,6 +243,9 @@ class Simulation:
         return c
 
     def _block(self, n, ctrl):
+        self._last_block = n
+        if self.track_energy and self._residual_ref is None:
+            self._check_energy(None)
         backup = self._snapshot()
         while True:
             out = self._out
@@ -266,6 +271,38 @@ class Simulation:
                 continue
             raise self._instability(code, at, idx, nl)
         self.step += n
+        if self.track_energy:
+            self._check_energy(backup)
+
+    def _energy_residual(self):
+        """(W - E_elastic - E_kinetic - D, energy scale) in J for the current state."""
+        m = self.measure()
+        stored = m["elastic_normal"] + m["elastic_tangential"] + m["kinetic_energy"] + m["rotational_kinetic_energy"]
+        diss = sum(float(self._energy[k]) for k in (E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL))
+        return float(self._energy[E_WORK]) - stored - diss, stored
+
+    def _check_energy(self, backup):
+        """Energy created by the integrator over a block (the balance W = dE + D broken by more than
+        _ENERGY_TOLERANCE of the stored + exchanged energy) means a (slow) numerical instability."""
+        res, stored = self._energy_residual()
+        ref = self._residual_ref
+        self._residual_ref = (res, stored, float(self._energy[E_WORK]))
+        if ref is None:
+            return
+        created = ref[0] - res
+        totals = abs(float(self._energy[E_WORK])) + float(np.sum(np.abs(self._energy[1:])))
+        # floor: round-off of the cumulative counters must not count as created energy
+        scale = max(stored, ref[1]) + abs(float(self._energy[E_WORK]) - ref[2]) + 1e-8 * totals
+        if created > _ENERGY_TOLERANCE * scale and created > 0:
+            step = self.step
+            self._restore(backup)
+            self.step = backup_step = step - self._last_block
+            self._residual_ref = ref
+            dtc = self.critical_time_step()
+            msg = (f"steps {backup_step}..{step}: the integrator created {created:.3g} J "
+                   f"({created / scale:.2g} of the energy scale {scale:.3g} J); dt {self.dt:.2e} s is "
+                   f"{self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s")
+            raise InstabilityError(msg, step=step, cause="energy")
 
     def _instability(self, code, step, idx, nl):
         dtc = self.critical_time_step()
@@ -362,7 +399,12 @@ class Simulation:
     # ------------------------------------------------------------------ state
     def state(self):
         """Full state for an exact restart (see from_state). Contacts: pairs with overlap > 0 or a
-        nonzero spring; contact_shift S is for the wrapped positions (b = x_j + H S - x_i)."""
+        nonzero spring; contact_shift S is for the wrapped positions (b = x_j + H S - x_i);
+        contact_spring (K, 2) N is the tangential spring force on disc j (disc i gets minus it);
+        contact_normal_force (K,) N the last normal force (dashpot included, 0 for open pairs);
+        contact_moment (2, 2) = sum_c f_c (x) d_c (reduced branch d, V sigma = M H^T) is the servo state;
+        reference_cell / control_signature keep the strain-control H0 across restarts; energy (5,) J =
+        [boundary_work, friction, viscous normal, viscous tangential, local damping]."""
         nl = self._nl
         k = nl.n_pairs
         sp = nl.spring[:k]

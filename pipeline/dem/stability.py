@@ -27,7 +27,8 @@ class InstabilityError(RuntimeError):
     """Raised by Simulation.run when the integration blows up.
 
     Attributes: step (int, global step number), particle (int or None), contact (int or None,
-    index into the pair list at that step), cause (str: 'overlap', 'non-finite', 'jump').
+    index into the pair list at that step), cause (str: 'overlap', 'non-finite', 'jump', or
+    'energy' when a block created energy, see Simulation._check_energy).
     """
 
     def __init__(self, message, *, step, cause, particle=None, contact=None):

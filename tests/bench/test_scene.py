@@ -42,3 +42,13 @@ def test_parse_log_picks_last_run():
     assert res["lammps_ms_per_step"] == pytest.approx(2.0)
     assert res["lammps_neighbour_builds"] == 7 and res["lammps_dangerous_builds"] == 1
     assert res["lammps_version"] == "29 Sep 2021 - Update 2" and res["lammps_sigma_yy"] == 12.5
+
+
+def test_tile_scene_keeps_the_medium():
+    from pipeline.bench.scene import tile_scene
+    pos, r, H = hex_scene(6, n_rows=4, seed=2)
+    p2, r2, H2 = tile_scene(pos, r, H, 2, 3)
+    assert p2.shape == (6 * len(r), 2) and np.allclose(np.diag(H2), [2 * H[0, 0], 3 * H[1, 1]])
+    assert np.all(p2 >= 0) and np.all(p2 < np.diag(H2))
+    np.testing.assert_array_equal(r2[:len(r)], r)
+    np.testing.assert_allclose(p2[len(r):2 * len(r)], pos + [H[0, 0], 0.0])

@@ -3,7 +3,7 @@ import pytest
 
 from pipeline.dem import CellControl, ContactLaw, Simulation
 from pipeline.dem import neighbours as nb
-from pipeline.dem.space import to_reduced, wrap
+from pipeline.dem.space import wrap
 
 from .helpers import KN, KT, RHO, THICK, random_gas
 

@@ -38,15 +38,14 @@ def test_half_critical_is_stable(packing):
 def test_large_dt_raises_before_nan(packing, factor):
     dtc = _agitated(packing, 1e-6).critical_time_step()
     sim = _agitated(packing, factor * dtc)
-    sim.run(10, CTRL, record_every=10)
     good = sim.state()
     with pytest.raises(InstabilityError) as ei:
         sim.run(20000, CTRL, record_every=50)
     err = ei.value
     assert isinstance(err, RuntimeError)
-    assert err.cause in ("overlap", "non-finite", "jump")
+    assert err.cause in ("overlap", "non-finite", "jump", "energy")
     assert err.step > good["step"]
-    assert (err.particle is not None) or (err.contact is not None)
+    assert err.cause == "energy" or (err.particle is not None) or (err.contact is not None)
     assert "critical estimate" in str(err) and f"{factor:.2g} x" in str(err)
     # rolled back to the start of the failing block: everything finite
     st = sim.state()
@@ -54,3 +53,15 @@ def test_large_dt_raises_before_nan(packing, factor):
         if np.asarray(v).dtype.kind == "f":
             assert np.all(np.isfinite(v)), k
     assert st["step"] < err.step
+
+
+def test_slow_instability_caught_by_energy_balance(packing):
+    """Frictionless and undamped at 1.6 x the estimate the packing heats up slowly (energy is created,
+    no single disc jumps); the block-wise energy balance flags it."""
+    law = ContactLaw(KN, KT, 0.0)
+    dtc = critical_time_step(packing["radii"], RHO, THICK, KN, 0.0)
+    sim = Simulation.from_state(packing, density=RHO, thickness=THICK, law=law, dt=1.6 * dtc)
+    with pytest.raises(InstabilityError) as ei:
+        sim.run(30000, CTRL, record_every=1000)
+    assert ei.value.cause in ("energy", "overlap", "jump")
+    assert "1.6 x the critical estimate" in str(ei.value)

@@ -148,3 +148,20 @@ class TestOutputs:
         cfg = make().config
         with pytest.raises(ValueError, match="not declared before"):
             Graph([Stage("b", "", (), ("a",), "x:y", ())], cfg)
+
+
+class TestSharedCache:
+    def test_a_second_config_reuses_stages_with_equal_keys(self, scene, tmp_path):
+        make, _ = scene
+        shared = tmp_path / "shared"
+        g1 = make()
+        g1.shared_cache = shared
+        run_all(g1)
+        CALLS.clear()
+        # another results folder, only slip differs: a and c are copied, b recomputed
+        g2 = Graph(list(g1.stages.values()), build_config({"name": "t2", "slip": {"beta_deg": 30.0}}),
+                   tmp_path / "results", log=lambda m: None, shared_cache=shared)
+        run_all(g2)
+        assert CALLS == ["b"]
+        assert g2.artefact_path("a").read_bytes() == g1.artefact_path("a").read_bytes()
+        assert all(g2.status(n)[0] == "fresh" for n in "abc")

@@ -1,0 +1,275 @@
+"""Studies beside the main graph: error against run time, and stability on stiff and extreme cases.
+
+Each study is declared like a stage (``stages.STUDIES``) so it is cached the same way: its
+key hashes the config sections it reads, its inputs and its code, and a re-run is free.
+
+``accuracy``: the biaxial test from one consolidated packing over a grid of inertial
+numbers and time steps, plus several packing seeds at the default setting.  Each run is
+compared with the most accurate run (lowest I, smallest dt): error in peak stress ratio,
+critical-state stress ratio, void ratio at 10 % strain, and the L2 distance of the whole
+stress-ratio curve; with its wall time.
+
+``stability``: a matrix of small, time-bounded scenes; each ends "stable" (with its
+energy closure and the largest overlap) or "stopped" (with the engine's message).
+"""
+from __future__ import annotations
+
+import io
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+
+from pipeline.artefacts import var
+from pipeline.config import ConfigError, PipelineConfig, build_config
+from pipeline.graph import StageOutput
+
+#: Accuracy grid: inertial numbers and time steps (as factors of the configured dt).
+INERTIAL_NUMBERS = (1e-2, 3e-3, 1e-3, 4e-4, 2e-4, 1e-4)
+DT_FACTORS = (0.5, 1.0, 1.5)
+SEEDS = (2, 3, 4)
+
+
+def _variant(cfg: PipelineConfig, **sections) -> PipelineConfig:
+    data = cfg.model_dump(mode="json")
+    for dotted, value in sections.items():
+        sec, field = dotted.split("__")
+        data[sec][field] = value
+    return build_config(data, "study variant")
+
+
+def _biaxial_run(args) -> dict:
+    """One biaxial run (in a worker process); returns its curve and wall time."""
+    cfg_json, consolidated, label = args
+    from stages import biaxial
+    cfg = PipelineConfig.model_validate_json(cfg_json)
+    t0 = time.perf_counter()
+    out = biaxial.compute(cfg, {"consolidation": consolidated})
+    wall = time.perf_counter() - t0
+    ds = out.dataset
+    return {"label": label, "wall": wall, "eps": ds.axial_strain.values, "ratio": ds.stress_ratio.values,
+            "void": ds.void_ratio.values, "metrics": out.metrics}
+
+
+def _seed_run(args) -> dict:
+    """Packing, consolidation and biaxial test for another seed (in a worker process)."""
+    cfg_json, label = args
+    from stages import biaxial, consolidation, packing
+    cfg = PipelineConfig.model_validate_json(cfg_json)
+    pk = packing.compute(cfg, {}).dataset
+    cons = consolidation.compute(cfg, {"packing": pk}).dataset
+    return _biaxial_run((cfg_json, cons, label))
+
+
+def curve_measures(eps, ratio, void, critical_from: float) -> dict:
+    cs = eps >= critical_from
+    return {"peak": float(np.max(ratio)), "critical": float(np.mean(ratio[cs])),
+            "void10": float(np.interp(0.10, eps, void))}
+
+
+def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    """Error against run time over the (I, dt) grid and the seed spread at the default."""
+    cons = inputs["consolidation"]
+    base_dt = cfg.integration.dt
+    jobs, meta = [], []
+    for inertial in INERTIAL_NUMBERS:
+        for f in DT_FACTORS:
+            v = _variant(cfg, biaxial__inertial_number=inertial, integration__dt=base_dt * f,
+                         integration__allow_unstable_dt=True)
+            jobs.append((v.model_dump_json(), cons, f"I={inertial:g} dt={base_dt * f:g}"))
+            meta.append({"inertial_number": inertial, "dt": base_dt * f, "seed": cfg.scene.seed})
+    seed_jobs = []
+    for seed in SEEDS:
+        v = _variant(cfg, scene__seed=seed)
+        seed_jobs.append((v.model_dump_json(), f"seed={seed}"))
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        seed_futs = [pool.submit(_seed_run, j) for j in seed_jobs]
+        runs = list(pool.map(_biaxial_run, jobs))
+        seed_runs = [f.result() for f in seed_futs]
+
+    crit_from = cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
+    grid = np.linspace(0.0, cfg.biaxial.final_axial_strain, 501)
+    ref_i = min(range(len(meta)), key=lambda k: (meta[k]["inertial_number"], meta[k]["dt"]))
+    ref = runs[ref_i]
+    ref_m = curve_measures(ref["eps"], ref["ratio"], ref["void"], crit_from)
+    ref_curve = np.interp(grid, ref["eps"], ref["ratio"])
+
+    rows = []
+    for m, run in zip(meta + [{"inertial_number": cfg.biaxial.inertial_number, "dt": base_dt, "seed": s}
+                              for s in SEEDS], runs + seed_runs):
+        cm = curve_measures(run["eps"], run["ratio"], run["void"], crit_from)
+        curve = np.interp(grid, run["eps"], run["ratio"])
+        rows.append({**m, "dt_over_dt_critical": m["dt"] / cfg.dt_critical, "wall_time_s": run["wall"],
+                     "peak_stress_ratio": cm["peak"], "critical_stress_ratio": cm["critical"],
+                     "void_ratio_at_10pct": cm["void10"],
+                     "error_peak": abs(cm["peak"] - ref_m["peak"]),
+                     "error_critical": abs(cm["critical"] - ref_m["critical"]),
+                     "error_void10": abs(cm["void10"] - ref_m["void10"]),
+                     "error_curve_l2": float(np.sqrt(np.mean((curve - ref_curve) ** 2))),
+                     "energy_closure_residual": run["metrics"].get("energy_closure_residual", float("nan")),
+                     "is_reference": run is ref, "is_seed_run": m["seed"] != cfg.scene.seed})
+    table = pd.DataFrame(rows)
+    default = table[(table.inertial_number == cfg.biaxial.inertial_number) & (table.dt == base_dt)]
+    spread = {k: float(np.std(default[c].values, ddof=1)) for k, c in
+              (("peak", "peak_stress_ratio"), ("critical", "critical_stress_ratio"),
+               ("void10", "void_ratio_at_10pct"))}
+    # curve spread: RMS distance of each seed's curve from the mean seed curve
+    seed_curves = np.array([np.interp(grid, r["eps"], r["ratio"]) for r in
+                            [runs[k] for k in range(len(meta)) if meta[k]["inertial_number"] == cfg.biaxial.inertial_number
+                             and meta[k]["dt"] == base_dt] + seed_runs])
+    spread["curve_l2"] = float(np.sqrt(np.mean((seed_curves - seed_curves.mean(0)) ** 2)))
+
+    ds = xr.Dataset({
+        c: var(("run",), table[c].values, _UNITS.get(c, "1"), c.replace("_", " ")) for c in table.columns
+    })
+    for k, v in spread.items():
+        ds[f"seed_spread_{k}"] = var((), v, "1", f"standard deviation over seeds at the default setting: {k}")
+    ds.attrs.update({"title": "error against run time",
+                     "reference": f"I={meta[ref_i]['inertial_number']:g}, dt={meta[ref_i]['dt']:g} s",
+                     "note": "wall times depend on the machine and its load; compare ratios within one study"})
+    csv = table.to_csv(index=False, float_format="%.6g").encode()
+    files = {"accuracy.csv": csv, **_accuracy_figure(cfg, table, spread)}
+    metrics = {"runs": len(rows), **{f"seed_spread_{k}": v for k, v in spread.items()},
+               "default_error_peak": float(default[~default.is_seed_run].error_peak.iloc[0]),
+               "default_error_critical": float(default[~default.is_seed_run].error_critical.iloc[0]),
+               "default_error_curve_l2": float(default[~default.is_seed_run].error_curve_l2.iloc[0])}
+    return StageOutput(ds, metrics, files)
+
+
+_UNITS = {"inertial_number": "1", "dt": "s", "wall_time_s": "s", "seed": "1"}
+
+
+def _accuracy_figure(cfg, table: pd.DataFrame, spread: dict) -> dict[str, bytes]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    grid = table[~table.is_seed_run & ~table.is_reference]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
+    for ax, (err, key, label) in zip(axes, (("error_peak", "peak", "peak stress ratio"),
+                                            ("error_critical", "critical", "critical-state stress ratio"),
+                                            ("error_curve_l2", "curve_l2", "stress-ratio curve (L2)"))):
+        for dt, g in grid.groupby("dt"):
+            ax.loglog(g.wall_time_s, np.maximum(g[err], 1e-6), "o-", label=f"dt/dt_crit = {dt / cfg.dt_critical:.2f}")
+            for _, r in g.iterrows():
+                ax.annotate(f"I={r.inertial_number:g}", (r.wall_time_s, max(r[err], 1e-6)), fontsize=6)
+        ax.axhspan(1e-6, spread[key], color="0.85", label="seed spread (1 sd)")
+        ax.set_xlabel("wall time of the biaxial run (s)")
+        ax.set_ylabel(f"error in {label}")
+        ax.legend(fontsize=7)
+    fig.suptitle("Error against run time (reference: lowest I, smallest dt)")
+    out = {}
+    for fmt in ("png", "pdf"):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=130, metadata={"CreationDate": None} if fmt == "pdf" else {"Software": None})
+        out[f"accuracy.{fmt}"] = buf.getvalue()
+    plt.close(fig)
+    return out
+
+
+# ---------------------------------------------------------------------------- stability
+
+def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
+    """(name, overrides) of the stability matrix, on a small scene derived from ``cfg``."""
+    small = {"scene__particles": 200, "biaxial__final_axial_strain": 0.02, "biaxial__inertial_number": 1e-3,
+             "biaxial__snapshot_every_strain": 0.01, "biaxial__record_every_strain": 1e-3}
+    cases = [("baseline", {})]
+    for f in (10, 100, 1000):
+        cases.append((f"kn x {f}", {"contact__kn": cfg.contact.kn * f, "integration__allow_unstable_dt": True}))
+    for r in (0.1, 0.5, 0.9, 1.0, 1.2, 2.0):
+        cases.append((f"dt/dt_crit = {r}", {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True}))
+    cases += [
+        ("monodisperse (size ratio 1)", {"scene__d_min_ratio": 0.999, "scene__d_max_ratio": 1.001,
+                                         "scene__uniformity_coefficient": 1.0005}),
+        ("wide grading (size ratio 10)", {"scene__d_min_ratio": 2 / 11, "scene__d_max_ratio": 20 / 11,
+                                          "scene__uniformity_coefficient": 1.8, "dt_fraction": cfg.dt_ratio}),
+        ("mu = 0", {"contact__friction": 0.0}),
+        ("mu = 1e3", {"contact__friction": 1e3}),
+        ("no damping at all", {"contact__normal_damping": 0.0, "contact__local_damping": 0.0,
+                               "consolidation__local_damping": 0.0}),
+        ("near-zero confinement", {"consolidation__confining_stress": 1e2, "packing__pressure": 1e1}),
+        ("fast loading I = 0.3", {"biaxial__inertial_number": 0.3}),
+        ("initial overlaps 10 % d50", {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
+    ]
+    return [(name, {**small, **ov}) for name, ov in cases]
+
+
+def _stability_case(args) -> dict:
+    import signal
+    cfg_json, name, budget_s = args
+    from pipeline.dem import InstabilityError
+    from stages import biaxial, consolidation, packing
+    cfg = PipelineConfig.model_validate_json(cfg_json)
+
+    def _timeout(signum, frame):
+        raise TimeoutError(f"exceeded the {budget_s} s budget")
+    signal.signal(signal.SIGALRM, _timeout)
+    signal.alarm(budget_s)
+    t0 = time.perf_counter()
+    row = {"case": name, "dt_over_dt_critical": cfg.dt_ratio, "validator": "accepts" if cfg.dt_ratio <= cfg.integration.max_dt_fraction else "refuses"}
+    try:
+        pk = packing.compute(cfg, {}).dataset
+        cons = consolidation.compute(cfg, {"packing": pk}).dataset
+        out = biaxial.compute(cfg, {"consolidation": cons})
+        ds = out.dataset
+        finite = all(np.all(np.isfinite(ds[v].values)) for v in ds.data_vars if ds[v].dtype.kind == "f")
+        row.update(outcome="stable" if finite else "NON-FINITE", message="",
+                   energy_closure=out.metrics.get("energy_closure_residual", float("nan")),
+                   max_overlap_over_d50=float(np.max(ds.max_overlap.values)) / cfg.scene.d50,
+                   peak_stress_ratio=out.metrics["peak_stress_ratio"])
+    except InstabilityError as exc:
+        row.update(outcome="stopped", message=str(exc), energy_closure=float("nan"),
+                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+    except (RuntimeError, TimeoutError, ConfigError, ValueError) as exc:
+        row.update(outcome="stopped", message=f"{type(exc).__name__}: {exc}", energy_closure=float("nan"),
+                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+    finally:
+        signal.alarm(0)
+    row["wall_time_s"] = time.perf_counter() - t0
+    return row
+
+
+def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    jobs = []
+    rows_pre = []
+    for name, ov in stability_cases(cfg):
+        try:
+            frac = ov.pop("dt_fraction", None)
+            allow = bool(ov.pop("integration__allow_unstable_dt", False))
+            v = _variant(cfg, **ov, integration__allow_unstable_dt=True)
+            if frac is not None:  # keep the configured dt/dt_crit on a scene with other small discs
+                v = _variant(v, integration__dt=frac * v.dt_critical)
+            v = _variant(v, integration__allow_unstable_dt=allow)
+        except ConfigError as exc:
+            rows_pre.append({"case": name, "outcome": "refused by the config", "message": str(exc).splitlines()[-1],
+                             "dt_over_dt_critical": float("nan"), "validator": "refuses", "energy_closure": float("nan"),
+                             "max_overlap_over_d50": float("nan"), "peak_stress_ratio": float("nan"),
+                             "wall_time_s": 0.0})
+            continue
+        jobs.append((v.model_dump_json(), name, 300))
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        rows = rows_pre + list(pool.map(_stability_case, jobs))
+    order = [n for n, _ in stability_cases(cfg)]
+    table = pd.DataFrame(rows).set_index("case").loc[order].reset_index()
+    ds = xr.Dataset({c: var(("case",), table[c].values.astype(str if table[c].dtype == object else table[c].dtype),
+                            "s" if c == "wall_time_s" else "1", c.replace("_", " ")) for c in table.columns})
+    ds.attrs["title"] = "stability on stiff and extreme cases"
+    csv = table.to_csv(index=False, float_format="%.4g").encode()
+    md = _markdown(table[["case", "dt_over_dt_critical", "validator", "outcome", "energy_closure",
+                          "max_overlap_over_d50", "message"]])
+    metrics = {"cases": len(table), "stable": int((table.outcome == "stable").sum()),
+               "stopped": int((table.outcome == "stopped").sum()),
+               "non_finite": int((table.outcome == "NON-FINITE").sum())}
+    return StageOutput(ds, metrics, {"stability.csv": csv, "stability.md": md.encode()})
+
+
+def _markdown(df: pd.DataFrame) -> str:
+    def fmt(v):
+        if isinstance(v, float):
+            return "" if math.isnan(v) else f"{v:.3g}"
+        return str(v).replace("|", "/").replace("\n", " ")
+    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
