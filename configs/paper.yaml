@@ -65,3 +65,5 @@ slip:
 figures:
   dpi: 150
   formats: [png, pdf]
+execution:
+  checkpoint_every_steps: 20000 # a checkpoint every few seconds of a paper-scale run; no effect on results

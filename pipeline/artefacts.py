@@ -8,9 +8,11 @@ fsync'ed, then renamed over the target: a reader sees the old file or the new on
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import signal
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -40,7 +42,17 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+def _fault(tag: str) -> None:
+    """Test hooks, half-way through a write: PIPELINE_FAULT=<tag> kills this process (a crash),
+    PIPELINE_FAULT=enospc:<tag> fails it as a full disk would."""
+    fault = os.environ.get("PIPELINE_FAULT")
+    if fault == tag:
+        os.kill(os.getpid(), signal.SIGKILL)
+    if fault == f"enospc:{tag}":
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def atomic_write_bytes(path: str | Path, data: bytes, fault_tag: str = "file") -> None:
     """Write ``data`` to ``path`` via a temporary sibling, fsync and rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -48,7 +60,10 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     try:
         os.fchmod(fd, _umask_mode())  # mkstemp makes 0600; artefacts are shared like any file
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            f.write(data[: len(data) // 2])
+            f.flush()
+            _fault(fault_tag)
+            f.write(data[len(data) // 2:])
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -106,6 +121,7 @@ def write_artefact(ds: xr.Dataset, path: str | Path, *, stage: str, config_json:
         encoding = {name: {"zlib": True, "complevel": 1} for name, v in ds.data_vars.items()
                     if v.dtype.kind in "fiub" and v.size > 64}
         ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
+        _fault("artefact")
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         digest = sha256_file(tmp)

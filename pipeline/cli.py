@@ -7,6 +7,7 @@ stopped because it went unstable.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import sys
 from pathlib import Path
@@ -38,8 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     sp = with_config(sub.add_parser("study", help="run a study (cached like a stage): accuracy or stability"))
     sp.add_argument("name", choices=["accuracy", "stability"])
     sp.add_argument("--force", action="store_true", help="re-run even if fresh")
-    from pipeline import sweep
+    from pipeline import bench, sweep
     sweep.add_arguments(sub.add_parser("sweep", help="run a parameter sweep (Dask distributed)"))
+    bench.add_arguments(sub.add_parser("bench", help="time steps of the biaxial test (optionally against LAMMPS)"))
     with_config(sub.add_parser("status", help="fresh / stale (why) / missing per stage"))
     sp = with_config(sub.add_parser("path", help="print a stage's artefact path"))
     sp.add_argument("stage", choices=_stage_names())
@@ -50,6 +52,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("b")
     sp.add_argument("--rtol", type=float, default=0.0)
     sp.add_argument("--atol", type=float, default=0.0)
+    sp = sub.add_parser("bless", help="regenerate the golden smoke artefacts under tests/golden/ (deliberately)")
+    sp.add_argument("--config", default="configs/smoke.yaml")
     sp = sub.add_parser("dvc-yaml", help="write dvc.yaml from the stage declarations")
     sp.add_argument("--check", action="store_true", help="exit 1 if the committed dvc.yaml is stale")
     sp.add_argument("--output", default="dvc.yaml")
@@ -135,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_run(args, [args.stage])
         if args.command == "study":
             return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
+        if args.command == "bench":
+            from pipeline import bench
+            return bench.main(args)
         if args.command == "sweep":
             from pipeline import sweep
             return sweep.main(args)
@@ -147,17 +154,23 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_metrics(args)
         if args.command == "diff":
             return _cmd_diff(args)
+        if args.command == "bless":
+            from pipeline.golden import bless
+            return bless(args.config)
         if args.command == "dvc-yaml":
             return _cmd_dvc_yaml(args)
     except (ConfigError, ArtefactError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except PermissionError as exc:
-        print(f"error: cannot write {exc.filename}: permission denied (choose a writable --results folder)",
-              file=sys.stderr)
+    except OSError as exc:
+        where = exc.filename or "the results folder"
+        hint = ("the disk is full: free space and re-run; finished artefacts are intact" if exc.errno == errno.ENOSPC
+                else "choose a writable --results folder")
+        print(f"error: cannot write {where}: {exc.strerror or exc} ({hint})", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted; re-run the same command to continue", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"interrupted: {exc or 'no checkpoint (the stage had not started stepping)'}; "
+              "re-run the same command to resume", file=sys.stderr)
         return 130
     except Exception as exc:
         from pipeline.dem import InstabilityError

@@ -155,6 +155,12 @@ class FiguresConfig(Section):
     formats: list[Literal["png", "pdf"]] = Field(["png", "pdf"], description="file formats written")
 
 
+class ExecutionConfig(Section):
+    """How stages run; nothing here changes a result, so no cache key reads it."""
+
+    checkpoint_every_steps: int = Field(20_000, ge=100, description="steps between checkpoints of long stages [1]")
+
+
 class PipelineConfig(Section):
     """The whole scene and every stage's settings."""
 
@@ -168,6 +174,7 @@ class PipelineConfig(Section):
     voidcells: VoidcellsConfig = VoidcellsConfig()
     slip: SlipConfig = SlipConfig()
     figures: FiguresConfig = FiguresConfig()
+    execution: ExecutionConfig = ExecutionConfig()
 
     @model_validator(mode="after")
     def _cross_checks(self) -> "PipelineConfig":

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import inspect
 import json
 import sys
 import time
@@ -27,8 +28,9 @@ from typing import Any, Callable
 import xarray as xr
 
 from pipeline import __version__
-from pipeline.artefacts import (ArtefactError, atomic_write_bytes, atomic_write_json, read_artefact,
+from pipeline.artefacts import (SCHEMA_VERSION, ArtefactError, atomic_write_bytes, atomic_write_json, read_artefact,
                                 sha256_file, write_artefact)
+from pipeline.checkpoint import Checkpointer, graceful_interrupt
 from pipeline.config import PipelineConfig
 
 #: Repository root: every declared code path is relative to it.
@@ -53,6 +55,16 @@ class Stage:
     compute: str                      # "module:function"
     code: tuple[str, ...]             # repo-relative files or folders (all *.py inside)
     extra_folder: str | None = None   # e.g. "figures": files returned by compute land here
+    exclude: tuple[str, ...] = ()     # "section.field" entries of its sections that it never reads
+
+    def config_sections(self, config: PipelineConfig) -> dict[str, Any]:
+        """The config this stage reads: its sections, less the excluded fields."""
+        dump = config.model_dump(mode="json")
+        out = {sec: dict(dump[sec]) for sec in self.sections}
+        for dotted in self.exclude:
+            sec, fld = dotted.split(".")
+            out[sec].pop(fld)
+        return out
 
     def load_compute(self) -> Callable[..., StageOutput]:
         module, func = self.compute.split(":")
@@ -137,10 +149,10 @@ class Graph:
 
     def key_parts(self, name: str) -> dict[str, Any]:
         stage = self.stages[name]
-        dump = self.config.model_dump(mode="json")
         return {
             "stage": name,
-            "config": {sec: dump[sec] for sec in stage.sections},
+            "schema": SCHEMA_VERSION,
+            "config": stage.config_sections(self.config),
             "upstream": self.upstream_hashes(name),
             "code": code_hashes(stage),
         }
@@ -172,6 +184,8 @@ class Graph:
                 reasons.append(f"input {i} is missing")
             elif old.get("upstream", {}).get(i) != h:
                 reasons.append(f"input {i} changed")
+        if old.get("schema") != parts["schema"]:
+            reasons.append(f"schema version {old.get('schema')} -> {parts['schema']}")
         old_code = old.get("code", {})
         for f in sorted(set(parts["code"]) | set(old_code)):
             if parts["code"].get(f) != old_code.get(f):
@@ -218,11 +232,18 @@ class Graph:
             except ArtefactError as exc:
                 raise ArtefactError(f"[{name}] cannot read its input: {exc}") from None
         compute = stage.load_compute()
+        kwargs = {}
+        ckpt = None
+        if "checkpoint" in inspect.signature(compute).parameters:
+            ckpt = Checkpointer(self.folder / ".checkpoints" / f"{name}-{self.key_of(parts)[:16]}.npz",
+                                self.config.execution.checkpoint_every_steps)
+            kwargs["checkpoint"] = ckpt
         t0 = time.perf_counter()
-        out = compute(self.config, inputs)
+        with graceful_interrupt():
+            out = compute(self.config, inputs, **kwargs)
         wall = time.perf_counter() - t0
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
-                                config_json=self.config.section_json(stage.sections),
+                                config_json=json.dumps(parts["config"], sort_keys=True, separators=(",", ":")),
                                 upstream={k: v for k, v in parts["upstream"].items() if v},
                                 code_version=self.code_version(name, parts))
         extra = self.extra_path(name)
@@ -231,6 +252,8 @@ class Graph:
         metrics = {**out.metrics, "wall_time_s": round(wall, 3)}
         atomic_write_json(self.metrics_path(name), metrics)
         atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest})
+        if ckpt is not None:
+            ckpt.clear()
         self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")
 
     # ---------------------------------------------------------------- shared cache

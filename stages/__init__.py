@@ -12,7 +12,8 @@ STAGES: list[Stage] = [
     Stage("packing", "grading fit and frictionless compaction of a random gas into a dense packing",
           sections=("scene", "contact", "integration", "packing"), inputs=(),
           compute="stages.packing:compute",
-          code=("stages/packing.py", "pipeline/grading.py") + _COMMON + _ENGINE),
+          code=("stages/packing.py", "pipeline/grading.py") + _COMMON + _ENGINE,
+          exclude=("contact.friction", "contact.local_damping")),  # compaction is frictionless, own damping
     Stage("consolidation", "isotropic consolidation to the confining stress, then equilibrium with friction",
           sections=("scene", "contact", "integration", "consolidation"), inputs=("packing",),
           compute="stages.consolidation:compute",

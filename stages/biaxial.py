@@ -10,16 +10,18 @@ is all the void-cell stages need.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import xarray as xr
 
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
-from pipeline.dem import CellControl
+from pipeline.checkpoint import Checkpointer, Interrupted, flatten, interrupt_requested, unflatten
+from pipeline.dem import CellControl, Simulation
 from pipeline.graph import StageOutput
 from pipeline.progress import Progress
-from stages.common import contact_law, dt_attrs, simulation_from_dataset
+from stages.common import contact_law, dt_attrs, simulation_from_dataset, simulation_kwargs
 
 #: Energy terms booked by the engine (cumulative J) and written to the time series.
 ENERGY_TERMS = ("boundary_work", "elastic_normal", "elastic_tangential", "friction_dissipation",
@@ -54,50 +56,90 @@ def loading_schedule(cfg: PipelineConfig) -> dict:
             "snapshot_firsts": firsts}
 
 
-def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
-    b, s = cfg.biaxial, cfg.scene
+def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None = None) -> StageOutput:
+    b = cfg.biaxial
     p0 = cfg.consolidation.confining_stress
-    sim = simulation_from_dataset(inputs["consolidation"], cfg, contact_law(cfg, local_damping=b.local_damping))
+    law = contact_law(cfg, local_damping=b.local_damping)
     sched = loading_schedule(cfg)
     rate, n_total = sched["rate"], sched["n_total"]
-    h0 = np.array(sim.cell, dtype=np.float64)
-    step0 = int(sim.step)
-
     first_set = set(sched["snapshot_firsts"])
     second_set = {f + sched["increment"] for f in first_set}
     events = sorted(set(range(sched["record"], n_total + 1, sched["record"])) | first_set | second_set | {n_total})
     events = [e for e in events if e > 0]
-
-    records: list[dict] = []
-    snaps: list[dict] = []
-    progress = Progress("biaxial", n_total)
-
-    def snapshot(done: int) -> None:
-        st = sim.state()
-        first = done in first_set
-        touching = st["contact_normal_force"] > 0  # state() also lists springs of just-opened contacts
-        contacts = tuple(st[k][touching] for k in ("contact_i", "contact_j", "contact_shift", "contact_normal_force"))
-        snaps.append({"step": done, "role": 0 if first else 1, "reduced": st["reduced"], "images": st["images"],
-                      "cell": np.array(sim.cell), "contacts": contacts if first else None})
-
-    if 0 in first_set:
-        snapshot(0)
-    records.append({k: np.asarray(v) for k, v in sim.measure().items()} | {"done": 0})
     # engineering rate on the original height: Hdot22 = -rate * H22(0); the engine keeps H0 while the control is unchanged
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, rate), target_stress=(p0, 0.0),
                           servo_gain=b.servo_gain, max_strain_rate=b.max_strain_rate_factor * rate)
-    done = 0
-    for e in events:
+    checkpoint = checkpoint or Checkpointer(None, 1)
+
+    saved = checkpoint.load()
+    if saved is not None:
+        sim = Simulation.from_state(unflatten("state", saved), law=law, **simulation_kwargs(cfg))
+        records, snaps = _unpack_records(saved), _unpack_snaps(saved)
+        done, h0, step0 = int(saved["loop/done"]), saved["loop/h0"], int(saved["loop/step0"])
+        print(f"  [biaxial] resuming from the checkpoint at step {done} of {n_total}", file=sys.stderr, flush=True)
+    else:
+        sim = simulation_from_dataset(inputs["consolidation"], cfg, law)
+        h0, step0, done = np.array(sim.cell, dtype=np.float64), int(sim.step), 0
+        records, snaps = [_record(sim, 0)], []
+        if 0 in first_set:
+            snaps.append(_snapshot(sim, 0, first=True))
+    progress = Progress("biaxial", n_total)
+    last_saved = done
+
+    def save() -> None:
+        checkpoint.save({**flatten("state", sim.state()), **_pack_records(records), **_pack_snaps(snaps),
+                         "loop/done": np.array(done), "loop/h0": h0, "loop/step0": np.array(step0)})
+
+    for e in (e for e in events if e > done):
         sim.run(e - done, control, record_every=e - done)
         done = e
         if done % sched["record"] == 0 or done == n_total:
-            records.append({k: np.asarray(v) for k, v in sim.measure().items()} | {"done": done})
+            records.append(_record(sim, done))
         if done in first_set or done in second_set:
-            snapshot(done)
+            snaps.append(_snapshot(sim, done, first=done in first_set))
         progress(done)
+        if interrupt_requested():
+            save()
+            raise Interrupted(f"biaxial stopped at step {done} of {n_total}; checkpoint written to {checkpoint.path}")
+        if done - last_saved >= checkpoint.every_steps and done < n_total:
+            save()
+            last_saved = done
 
     ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
     return StageOutput(ds, _metrics(cfg, ds, sched))
+
+
+def _record(sim, done: int) -> dict:
+    return {k: np.asarray(v) for k, v in sim.measure().items()} | {"done": np.asarray(done)}
+
+
+def _snapshot(sim, done: int, first: bool) -> dict:
+    st = sim.state()
+    touching = st["contact_normal_force"] > 0  # state() also lists springs of just-opened contacts
+    out = {"step": np.asarray(done), "role": np.asarray(0 if first else 1), "reduced": st["reduced"],
+           "images": st["images"], "cell": np.array(sim.cell)}
+    if first:
+        out.update({k: st[k][touching] for k in ("contact_i", "contact_j", "contact_shift", "contact_normal_force")})
+    return out
+
+
+def _pack_records(records: list[dict]) -> dict:
+    return {f"records/{k}": np.array([r[k] for r in records]) for k in records[0]}
+
+
+def _unpack_records(saved: dict) -> list[dict]:
+    cols = unflatten("records", saved)
+    n = len(next(iter(cols.values())))
+    return [{k: v[i] for k, v in cols.items()} for i in range(n)]
+
+
+def _pack_snaps(snaps: list[dict]) -> dict:
+    return {f"snap{i:05d}/{k}": v for i, sn in enumerate(snaps) for k, v in sn.items()}
+
+
+def _unpack_snaps(saved: dict) -> list[dict]:
+    idx = sorted({k.split("/")[0] for k in saved if k.startswith("snap")})
+    return [unflatten(i, saved) for i in idx]
 
 
 def _dataset(cfg, records, snaps, h0, sched, step0, radii) -> xr.Dataset:
@@ -140,8 +182,9 @@ def _dataset(cfg, records, snaps, h0, sched, step0, radii) -> xr.Dataset:
                                "periodic images crossed since the start")
     v["snapshot_cell"] = var(sd + ("row", "col"), np.array([sn["cell"] for sn in snaps]), "m", "cell matrix H")
     firsts = [sn for sn in snaps if sn["role"] == 0]
-    offsets = np.concatenate([[0], np.cumsum([len(sn["contacts"][0]) for sn in firsts])]).astype(np.int64)
-    cat = lambda k: np.concatenate([sn["contacts"][k] for sn in firsts])  # noqa: E731
+    offsets = np.concatenate([[0], np.cumsum([len(sn["contact_i"]) for sn in firsts])]).astype(np.int64)
+    cat = lambda k: np.concatenate([sn[("contact_i", "contact_j", "contact_shift", "contact_normal_force")[k]]  # noqa: E731
+                                    for sn in firsts])
     v["pair_first"] = var(("pair",), [i for i, sn in enumerate(snaps) if sn["role"] == 0], "1",
                           "snapshot index of the pair's first snapshot")
     v["pair_second"] = var(("pair",), [i for i, sn in enumerate(snaps) if sn["role"] == 1], "1",

@@ -109,8 +109,14 @@ def dt_attrs(cfg: PipelineConfig) -> dict:
 
 
 def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, stress_tol: float,
-            unbalanced_tol: float, kinetic_tol: float | None = None, check_every: int, max_steps: int, label: str) -> dict:
-    """Servo both axes to an isotropic ``target`` stress (Pa) until in equilibrium."""
+            unbalanced_tol: float, kinetic_tol: float | None = None, check_every: int, max_steps: int, label: str,
+            steps_done: int = 0, on_chunk=None, chunk_steps: int | None = None) -> int:
+    """Servo both axes to an isotropic ``target`` stress (Pa) until in equilibrium; returns the steps taken.
+
+    Runs in chunks of whole check intervals (the result does not depend on the chunking);
+    ``on_chunk(steps)`` is called after each unconverged chunk (checkpoints, Ctrl-C), and
+    ``steps_done`` resumes the step budget of an interrupted phase.
+    """
     control = CellControl(mode=("stress", "stress"), target_stress=(target, target),
                           servo_gain=gain, max_strain_rate=max_rate)
 
@@ -123,11 +129,19 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
                     and (kinetic_tol is None or kinetic <= kinetic_tol * max(elastic, 1e-300)))
 
     progress = Progress(label, max_steps)
-    rec = sim.run_until(control, done=done, check_every=check_every, max_steps=max_steps,
-                        progress=lambda d, t: progress(d, t))
-    if not sim.converged:
-        m = sim.measure()
-        raise RuntimeError(
-            f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
-            f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise max_steps or the servo gain")
-    return rec
+    chunk = max_steps if chunk_steps is None else max(check_every, chunk_steps // check_every * check_every)
+    steps = steps_done
+    while steps < max_steps:
+        n = min(chunk, max_steps - steps)
+        before = sim.step
+        sim.run_until(control, done=done, check_every=check_every, max_steps=n,
+                      progress=lambda d, t, s0=steps: progress(s0 + d, max_steps))
+        steps += sim.step - before
+        if sim.converged:
+            return steps
+        if on_chunk is not None:
+            on_chunk(steps)
+    m = sim.measure()
+    raise RuntimeError(
+        f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
+        f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise max_steps or the servo gain")

@@ -43,6 +43,27 @@ def stage_strains(cfg: PipelineConfig, biaxial: xr.Dataset) -> list[float]:
     return [eps_a, float(eps[i_peak]), eps_c]
 
 
+def reference_angles(biaxial: xr.Dataset, window: float = 0.01) -> dict:
+    """Mohr-Coulomb and Roscoe band angles from the x axis (deg), from the macroscopic curves.
+
+    phi_peak: sin(phi) = (R - 1)/(R + 1) at the peak stress ratio R = sigma22/sigma11.
+    psi: sin(psi) = -d eps_v / (d eps22 - d eps11) = D / (2 + D), D = -d eps_v / d eps22 the
+    dilatancy rate, fitted by least squares over ``window`` of axial strain centred on the peak.
+    The band normal lies at 45 - angle/2 from the major (vertical) axis, so from x:
+    theta_MC = 45 + phi/2, theta_Roscoe = 45 + psi/2.
+    """
+    eps, r, ev = biaxial.axial_strain.values, biaxial.stress_ratio.values, biaxial.volumetric_strain.values
+    i = int(np.argmax(r))
+    sel = np.abs(eps - eps[i]) <= window / 2
+    slope = np.polyfit(eps[sel], ev[sel], 1)[0] if sel.sum() >= 3 else float("nan")
+    d = -slope
+    phi = np.degrees(np.arcsin((r[i] - 1) / (r[i] + 1)))
+    psi = np.degrees(np.arcsin(np.clip(d / (2 + d), -1, 1)))
+    return {"friction_angle_peak_deg": float(phi), "dilatancy_angle_peak_deg": float(psi),
+            "dilatancy_rate_peak": float(d), "mohr_coulomb_angle_deg": float(45 + phi / 2),
+            "roscoe_angle_deg": float(45 + psi / 2)}
+
+
 def displacement_increment(reduced1, images1, reduced2, images2, h1, h2) -> np.ndarray:
     """(N,2) displacement over the pair of each disc's *wrapped* position x1 = H1 s1.
 
@@ -105,7 +126,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                      "normalisation": "|Dbar| = Frobenius norm of sym(dH H1^-1) over the same increment",
                      "left_mode": LEFT, "right_mode": RIGHT,
                      "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair"})
-    metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max())}
+    metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max()), **reference_angles(b)}
     for s_i, label in enumerate(("a_initial_loading", "b_peak", "c_softening")):
         p = chosen[s_i]
         metrics[f"{label}_strain"] = float(pair_eps[p])

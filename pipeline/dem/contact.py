@@ -21,28 +21,84 @@ Energy increments per step (track_energy; see integrate.py for the balance):
   viscous normal: -(Fn - kn delta) (dv . n) dt; viscous tangential: c_t |dv_t|^2 dt.
 """
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # indices of the energy counter array (J, cumulative)
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
 N_ENERGY = 5
 
+# pairs per chunk of the parallel pair loop (fixed: the summation order must not depend on threads)
+PAIR_CHUNK = 2048
+N_PART = 7
+
 # kernel error codes
 OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 
 
-@njit(cache=True)
-def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc,
+@njit(cache=True, parallel=True)
+def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, M, energy):
-    """Contact forces of all listed pairs, one pass in key order.
+    """Contact forces of all listed pairs, in key order, in parallel over fixed chunks of PAIR_CHUNK pairs.
 
     Inputs: pair arrays (cap,), s/img/v (N, 2), w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
     Outputs (per pair k): fpair (k, 2) N force on j; tcp (k,) = n x f (torques are -r n x f);
-    delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag;
+    delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag; cdamp (k,) N s/m the
+    normal dashpot coefficient of each pair (pair_damping, kept with the list);
     M (2, 2) N*1 = sum_c f (x) d (reduced contact moment; V sigma = M H^T).
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
+
+    Determinism: every pair writes only its own slots; the sums (M, energies) are taken per chunk
+    and the chunk sums are added in chunk order, so results do not depend on the thread count.
     """
+    n_chunks = (npair + PAIR_CHUNK - 1) // PAIR_CHUNK
+    part = np.zeros((n_chunks, N_PART))
+    first_bad = np.full(n_chunks, -1, np.int64)
+    for c in prange(n_chunks):
+        m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _pair_range(
+            c * PAIR_CHUNK, min(npair, (c + 1) * PAIR_CHUNK), pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot,
+            spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction,
+            update, track)
+        part[c, 0] = m00
+        part[c, 1] = m01
+        part[c, 2] = m10
+        part[c, 3] = m11
+        part[c, 4] = e_fr
+        part[c, 5] = e_vn
+        part[c, 6] = e_vt
+        first_bad[c] = bad
+    # fixed-order combination of the chunk sums
+    tot = np.zeros(N_PART)
+    bad = -1
+    for c in range(n_chunks):
+        for q in range(N_PART):
+            tot[q] += part[c, q]
+        if bad < 0 and first_bad[c] >= 0:
+            bad = first_bad[c]
+    M[0, 0] = tot[0]
+    M[0, 1] = tot[1]
+    M[1, 0] = tot[2]
+    M[1, 1] = tot[3]
+    if track:
+        energy[E_FRICTION] += tot[4]
+        energy[E_VISC_N] += tot[5]
+        energy[E_VISC_T] += tot[6]
+    return bad
+
+
+@njit(cache=True, parallel=True)
+def pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
+    """cdamp[k] = c_n = 2 beta_n sqrt(m_eff kn) of each listed pair (set after every rebuild and law change)."""
+    for k in prange(npair):
+        meff = 1.0 / (inv_m[pi[k]] + inv_m[pj[k]])
+        cdamp[k] = 2.0 * beta_n * np.sqrt(meff * kn)
+
+
+@njit(cache=True)
+def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track):
+    """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's partial sums
+    (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1."""
     # local accumulators: no stores to aliased arrays inside the loop
     m00 = 0.0
     m01 = 0.0
@@ -52,7 +108,7 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
     e_vn = 0.0
     e_vt = 0.0
     bad = -1
-    for k in range(npair):
+    for k in range(k0, k1):
         i = pi[k]
         j = pj[k]
         dx = (s[j, 0] - s[i, 0]) + (pT[k, 0] + img[j, 0] - img[i, 0])
@@ -86,11 +142,8 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
             dvx = v[j, 0] - v[i, 0] + Hdot[0, 0] * dx + Hdot[0, 1] * dy + wr * ny
             dvy = v[j, 1] - v[i, 1] + Hdot[1, 0] * dx + Hdot[1, 1] * dy - wr * nx
             vn = dvx * nx + dvy * ny
-            meff = 0.0
-            if beta_n > 0.0 or beta_t > 0.0:
-                meff = 1.0 / (inv_m[i] + inv_m[j])
             if beta_n > 0.0:
-                fnt = fel - 2.0 * beta_n * np.sqrt(meff * kn) * vn
+                fnt = fel - cdamp[k] * vn
                 if fnt < 0.0:
                     fnt = 0.0
                 if track:
@@ -130,6 +183,7 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
                     ftx = sx
                     fty = sy
                     if beta_t > 0.0:
+                        meff = 1.0 / (inv_m[i] + inv_m[j])
                         ct = 2.0 * beta_t * np.sqrt(meff * kt)
                         ftx -= ct * dtx
                         fty -= ct * dty
@@ -163,12 +217,4 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
         m01 += fx * dy
         m10 += fy * dx
         m11 += fy * dy
-    M[0, 0] = m00
-    M[0, 1] = m01
-    M[1, 0] = m10
-    M[1, 1] = m11
-    if track:
-        energy[E_FRICTION] += e_fr
-        energy[E_VISC_N] += e_vn
-        energy[E_VISC_T] += e_vt
-    return bad
+    return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

@@ -172,6 +172,12 @@ def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
         u2 = ux * ux + uy * uy
         if u2 > m2:
             m2 = u2
+    return rebuild_due(m2, H, H_ref, skin, r_max)
+
+
+@njit(cache=True)
+def rebuild_due(m2, H, H_ref, skin, r_max):
+    """The skin test of needs_rebuild given m2 = the largest squared particle displacement (m^2)."""
     det = H_ref[0, 0] * H_ref[1, 1] - H_ref[0, 1] * H_ref[1, 0]
     inv_norm = np.sqrt(H_ref[0, 0] ** 2 + H_ref[0, 1] ** 2 + H_ref[1, 0] ** 2 + H_ref[1, 1] ** 2) / abs(det)
     dh = np.sqrt((H[0, 0] - H_ref[0, 0]) ** 2 + (H[0, 1] - H_ref[0, 1]) ** 2

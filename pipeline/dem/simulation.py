@@ -5,7 +5,7 @@ import numpy as np
 
 from . import integrate as _int
 from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
-                      E_VISC_T, E_WORK, N_ENERGY, OK, pair_forces)
+                      E_VISC_T, E_WORK, N_ENERGY, OK, pair_damping, pair_forces)
 from .measure import contact_stats, stress as _stress
 from .neighbours import allocate, grow
 from .space import to_cartesian, to_reduced, wrap
@@ -156,14 +156,17 @@ class Simulation:
         self._delta = np.zeros(cap)
         self._fn = np.zeros(cap)
         self._inc = np.zeros(cap, np.uint8)
+        self._cdamp = np.zeros(cap)
 
     def _static_forces(self):
         """Forces of the current configuration with the stored springs (no increments, no dashpots)."""
         nl = self._nl
         M = np.zeros((2, 2))
         la = self._law_arr
+        pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, la[0], la[3], self._cdamp)
         pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
                     self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
+                    self._cdamp,
                     la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, M, self._energy)
         _int.gather(nl.csr_start, nl.csr_ent, self._inc, self._fpair, self._tcp, self._r, self._F, self._tq)
         return M
@@ -200,6 +203,8 @@ class Simulation:
             nl.spring[:] = 0.0
         self._law = law
         self._law_arr = law.as_array()
+        nl = self._nl
+        pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, law.kn, law.normal_damping, self._cdamp)
 
     @property
     def reference_cell(self):
@@ -220,11 +225,12 @@ class Simulation:
         return dict(s=self._s.copy(), img=self._img.copy(), v=self._v.copy(), w=self._w.copy(),
                     H=self._H.copy(), Hdot=self._Hdot.copy(), M=self._M.copy(), energy=self._energy.copy(),
                     F=self._F.copy(), tq=self._tq.copy(), nl=self._nl.copy(), fpair=self._fpair.copy(),
-                    tcp=self._tcp.copy(), delta=self._delta.copy(), fn=self._fn.copy(), inc=self._inc.copy())
+                    tcp=self._tcp.copy(), delta=self._delta.copy(), fn=self._fn.copy(), inc=self._inc.copy(),
+                    cdamp=self._cdamp.copy())
 
     def _restore(self, b):
         for k in ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair", "tcp", "delta", "fn",
-                  "inc"):
+                  "inc", "cdamp"):
             setattr(self, "_" + k, b[k].copy())
         self._nl = b["nl"].copy()
 
@@ -254,7 +260,7 @@ class Simulation:
             la = self._law_arr
             _int.run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
                            self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(), self._fpair, self._tcp,
-                           self._delta, self._fn, self._inc, la, ctrl, bool(la[2] > 0), self.track_energy,
+                           self._delta, self._fn, self._inc, self._cdamp, la, ctrl, bool(la[2] > 0), self.track_energy,
                            nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out)
             code = int(out[0])
             if code == OK:

@@ -88,3 +88,17 @@ def face_heights_nb(H):
     """numba twin of :func:`face_heights`; returns (h0, h1)."""
     det = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0])
     return det / np.sqrt(H[0, 1] ** 2 + H[1, 1] ** 2), det / np.sqrt(H[0, 0] ** 2 + H[1, 0] ** 2)
+
+
+def spatial_order(positions, cell, bits=16):
+    """Permutation that lists particles along a Morton (Z-order) curve of the cell, so that discs close
+    in space are close in memory (faster force loops on large assemblies). positions (N, 2) m, cell (2, 2).
+    Use it to renumber a scene before building a Simulation; the engine itself keeps the caller's order."""
+    s, _ = wrap(to_reduced(np.asarray(positions, np.float64), np.asarray(cell, np.float64)))
+    q = np.minimum((s * (1 << bits)).astype(np.uint64), np.uint64((1 << bits) - 1))
+    code = np.zeros(len(q), np.uint64)
+    for b in range(bits):
+        one = np.uint64(1)
+        code |= ((q[:, 0] >> np.uint64(b)) & one) << np.uint64(2 * b)
+        code |= ((q[:, 1] >> np.uint64(b)) & one) << np.uint64(2 * b + 1)
+    return np.argsort(code, kind="stable")

@@ -4,7 +4,7 @@ import pytest
 
 from pipeline.dem import CellControl, ContactLaw, Simulation
 from pipeline.dem import neighbours as nb
-from pipeline.dem.contact import E_FRICTION, N_ENERGY, pair_forces
+from pipeline.dem.contact import E_FRICTION, N_ENERGY, pair_damping, pair_forces
 from pipeline.dem.integrate import gather
 from pipeline.dem.space import to_reduced
 
@@ -64,14 +64,16 @@ def _pair_scene(pos, radii, H, skin=0.5e-3):
     nl = nb.allocate(s, img, np.asarray(radii, float), H, skin)
     cap = nl.capacity
     work = dict(fpair=np.zeros((cap, 2)), tcp=np.zeros(cap), delta=np.zeros(cap), fn=np.zeros(cap),
-                inc=np.zeros(cap, np.uint8), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
+                inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
     return s, img, nl, work
 
 
 def _eval(s, img, v, w, r, H, nl, work, law, dt, update=True):
     m = RHO * np.pi * np.asarray(r) ** 2 * THICK
+    pair_damping(nl.meta[0], nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
     pair_forces(nl.meta[0], nl.i, nl.j, nl.T, s, img, v, w, np.asarray(r, float), 1.0 / m, H, np.zeros((2, 2)),
-                nl.spring, work["fpair"], work["tcp"], work["delta"], work["fn"], work["inc"], law.kn, law.kt,
+                nl.spring, work["fpair"], work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"],
+                law.kn, law.kt,
                 law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, law.friction > 0, update, True,
                 work["M"], work["energy"])
 
@@ -136,7 +138,7 @@ def test_contact_power_matches_particle_power():
     law = ContactLaw(KN, KT, 0.5, normal_damping=0.2, tangential_damping=0.2)
     v, w = rng.normal(0, 0.1, (n, 2)), rng.normal(0, 50, n)
     work = dict(fpair=np.zeros((cap, 2)), tcp=np.zeros(cap), delta=np.zeros(cap), fn=np.zeros(cap),
-                inc=np.zeros(cap, np.uint8), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
+                inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
     _eval(s, img, v, w, r, H, nl, work, law, 1e-6)
     F, tq = np.zeros((n, 2)), np.zeros(n)
     gather(nl.csr_start, nl.csr_ent, work["inc"], work["fpair"], work["tcp"], r, F, tq)

@@ -63,3 +63,17 @@ class TestPeriodicOriginInvariance:
         assert set(a) == set(c)
         scale = max(np.abs(v).max() for v in a.values())
         assert max(np.abs(a[k] - c[k]).max() for k in a) < 1e-9 * scale
+
+
+class TestReferenceAngles:
+    def test_mohr_coulomb_and_roscoe_from_analytic_curves(self):
+        from stages.slip import reference_angles
+        eps = np.linspace(0, 0.1, 1001)
+        r = 3.0 - 50 * (eps - 0.03) ** 2          # peak R = 3 at 3 %: sin(phi) = 1/2, phi = 30 deg
+        ev = -(2 / 3) * eps                        # D = 2/3: sin(psi) = D / (2 + D) = 1/4
+        ds = xr.Dataset({"axial_strain": ("record", eps), "stress_ratio": ("record", r),
+                         "volumetric_strain": ("record", ev)})
+        a = reference_angles(ds)
+        assert a["friction_angle_peak_deg"] == pytest.approx(30.0, abs=1e-6)
+        assert a["mohr_coulomb_angle_deg"] == pytest.approx(60.0, abs=1e-6)
+        assert a["dilatancy_angle_peak_deg"] == pytest.approx(np.degrees(np.arcsin(0.25)), abs=1e-6)

@@ -1,0 +1,199 @@
+"""``python -m pipeline bench``: time our engine on a consolidated periodic packing (and LAMMPS on it).
+
+Scene (the paper's grading and contact law, configs/paper.yaml unless --config):
+  * N = 4000 (the paper's size): the consolidated packing results/<name>/consolidation.nc when present;
+  * N = 4000 k^2 (16000, 64000, 256000, ...): that 4000-disc packing tiled k x k periodically
+    (:func:`tile_state`: the same periodic medium, contacts and tangential springs copied);
+  * any other N (e.g. 1000): packed and consolidated at N with the project's packing and
+    consolidation stages (slow: minutes).
+Particles are then renumbered along a Morton curve (:func:`pipeline.dem.space.spatial_order`) so
+that neighbours are close in memory (``--no-sort`` keeps the stage's order).
+
+Load: the biaxial stage's control (stages/biaxial.py): axis 2 (y) strain-controlled at the paper's
+rate, axis 1 servo on sigma11 = the confining stress. ``--warmup`` steps first (numba compilation
+and cache warm-up excluded from the timing), then ``--steps`` timed steps in one engine block.
+Peak memory: ru_maxrss of the process (everything: Python, numba, the scene) and the engine's own
+arrays (``engine_bytes``).
+"""
+from __future__ import annotations
+
+import json
+import math
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--particles", type=int, default=4000, help="number of discs N (default 4000)")
+    parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
+    parser.add_argument("--warmup", type=int, default=200, help="untimed steps first (default 200)")
+    parser.add_argument("--threads", type=int, default=1, help="numba threads (default 1)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--vs-lammps", action="store_true", help="also run the scene in LAMMPS (1 process)")
+    parser.add_argument("--config", default=str(ROOT / "configs" / "paper.yaml"), help="config (paper)")
+    parser.add_argument("--packing", default=None,
+                        help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
+    parser.add_argument("--no-sort", action="store_true", help="keep the particle order of the packing")
+
+
+# ---------------------------------------------------------------------------------------------- scene
+def tile_state(st: dict, nx: int, ny: int) -> dict:
+    """Periodic nx x ny copies of a rectangular-cell state (positions, radii, velocities, spins, contacts
+    with their springs). Tile t = a + nx b holds discs t N .. t N + N - 1 shifted by (a Lx, b Ly)."""
+    H = np.asarray(st["cell"], float)
+    if H[0, 1] != 0.0 or H[1, 0] != 0.0:
+        raise ValueError("only rectangular cells can be tiled")
+    n = len(st["radii"])
+    lx, ly = H[0, 0], H[1, 1]
+    tiles = [(a, b) for b in range(ny) for a in range(nx)]
+    x = np.asarray(st["positions"], float)
+    pos = np.concatenate([x + [a * lx, b * ly] for a, b in tiles])
+    ci, cj = np.asarray(st["contact_i"]), np.asarray(st["contact_j"])
+    S = np.asarray(st["contact_shift"]).reshape(-1, 2)
+    ti, tj, tS = [], [], []
+    for t, (a, b) in enumerate(tiles):
+        # j sits S cells away: in tile (a + S0, b + S1), wrapped into the big cell with shift floor(.)
+        ta, tb = a + S[:, 0], b + S[:, 1]
+        ti.append(ci + t * n)
+        tj.append(cj + ((ta % nx) + nx * (tb % ny)) * n)
+        tS.append(np.column_stack([ta // nx, tb // ny]))
+    return dict(positions=pos, radii=np.tile(st["radii"], nx * ny), cell=np.diag([nx * lx, ny * ly]),
+                velocities=np.tile(np.asarray(st["velocities"]), (nx * ny, 1)),
+                spins=np.tile(np.asarray(st["spins"]), nx * ny),
+                contacts=dict(i=np.concatenate(ti), j=np.concatenate(tj), shift=np.concatenate(tS),
+                              spring=np.tile(np.asarray(st["contact_spring"]).reshape(-1, 2), (nx * ny, 1))))
+
+
+def permute_scene(sc: dict, order: np.ndarray) -> dict:
+    """Renumber the discs: new disc k is old disc order[k] (contacts follow)."""
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    c = sc["contacts"]
+    return dict(sc, positions=sc["positions"][order], radii=sc["radii"][order], velocities=sc["velocities"][order],
+                spins=sc["spins"][order], contacts=dict(c, i=inv[c["i"]], j=inv[c["j"]]))
+
+
+def _state_from_dataset(path):
+    import xarray as xr
+    with xr.open_dataset(path) as ds:
+        keys = json.loads(ds.attrs["state_keys"])
+        return {k: np.asarray(ds[k].values) for k in keys if k in ds}
+
+
+def _consolidated_state(cfg, n: int, packing: str | None, log):
+    """(state dict, how) of a consolidated packing of n discs (see module docstring)."""
+    path = Path(packing) if packing else ROOT / "results" / cfg.name / "consolidation.nc"
+    base_n = cfg.scene.particles
+    k = int(round(math.sqrt(n / base_n))) if n >= base_n else 0
+    if k >= 1 and k * k * base_n == n and path.exists():
+        st = _state_from_dataset(path)
+        if k == 1:
+            return st, f"consolidated packing {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
+        return st, f"{base_n}-disc consolidated packing tiled {k}x{k}"
+    log(f"building a consolidated packing of {n} discs with the packing and consolidation stages ...")
+    from stages import consolidation, packing as packing_stage
+    cfg_n = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"particles": n})})
+    p = packing_stage.compute(cfg_n, {})
+    c = consolidation.compute(cfg_n, {"packing": p.dataset if hasattr(p, "dataset") else p[0]})
+    ds = c.dataset if hasattr(c, "dataset") else c[0]
+    keys = json.loads(ds.attrs["state_keys"])
+    return {kk: np.asarray(ds[kk].values) for kk in keys if kk in ds}, f"packed and consolidated at N = {n} by the stages"
+
+
+def build_scene(cfg, n: int, packing: str | None = None, sort: bool = True, log=lambda m: None) -> tuple[dict, str]:
+    """Scene dict (positions, radii, cell, velocities, spins, contacts) of n consolidated discs, and how it was made."""
+    st, how = _consolidated_state(cfg, n, packing, log)
+    k = int(round(math.sqrt(n / len(st["radii"]))))
+    sc = tile_state(st, k, k)
+    if sort:
+        from pipeline.dem.space import spatial_order
+        sc = permute_scene(sc, spatial_order(sc["positions"], sc["cell"]))
+        how += ", renumbered along a Morton curve"
+    return sc, how
+
+
+# ---------------------------------------------------------------------------------------------- run
+def engine_bytes(sim) -> int:
+    arrays = [v for v in vars(sim).values() if isinstance(v, np.ndarray)]
+    arrays += [v for v in vars(sim._nl).values() if isinstance(v, np.ndarray)]
+    return int(sum(a.nbytes for a in arrays))
+
+
+def bench(args, log=lambda m: None) -> dict:
+    import numba
+
+    from pipeline.config import load_config
+    from pipeline.dem import CellControl, Simulation
+    from stages.biaxial import loading_schedule
+    from stages.common import contact_law, simulation_kwargs
+
+    cfg = load_config(args.config)
+    numba.set_num_threads(int(args.threads))
+    sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
+    law = contact_law(cfg, local_damping=cfg.biaxial.local_damping)
+    sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
+                     spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
+    sched = loading_schedule(cfg)
+    p0 = cfg.consolidation.confining_stress
+    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, sched["rate"]), target_stress=(p0, 0.0),
+                          servo_gain=cfg.biaxial.servo_gain,
+                          max_strain_rate=cfg.biaxial.max_strain_rate_factor * sched["rate"])
+    t0 = time.perf_counter()
+    if args.warmup > 0:
+        sim.run(args.warmup, control, record_every=args.warmup)
+    t_warm = time.perf_counter() - t0
+    rb0 = int(sim._nl.meta[2])
+    t0 = time.perf_counter()
+    sim.run(args.steps, control, record_every=args.steps)
+    el = time.perf_counter() - t0
+    n = sim.n_particles
+    res = dict(particles=n, steps=int(args.steps), threads=int(numba.get_num_threads()),
+               ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
+               ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
+               contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
+               warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
+               peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+               axial_strain_rate_per_s=sched["rate"], scene=how)
+    if args.vs_lammps:
+        from pipeline.bench.lammps import run_lammps
+        c = cfg.contact
+        lm = run_lammps(sc["positions"], sc["radii"], sc["cell"], density=cfg.scene.density,
+                        thickness=cfg.scene.thickness, kn=c.kn, kt=c.kn * c.kt_over_kn, friction=c.friction,
+                        normal_damping=c.normal_damping, dt=cfg.integration.dt, axial_strain_rate=sched["rate"],
+                        steps=int(args.steps), warmup=int(args.warmup), threads=1,
+                        skin=cfg.integration.skin_ratio * cfg.scene.d50)
+        res["lammps_ms_per_step"] = float(lm["lammps_ms_per_step"])
+        res["lammps_neighbour_builds"] = lm.get("lammps_neighbour_builds")
+        res["lammps_version"] = lm.get("lammps_version")
+        res["ratio"] = res["ms_per_step"] / res["lammps_ms_per_step"]
+    return res
+
+
+def main(args) -> int:
+    log = (lambda m: print(m, file=sys.stderr, flush=True))
+    try:
+        res = bench(args, log=log)
+    except (RuntimeError, FileNotFoundError, ValueError) as exc:
+        print(f"bench: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"scene: {res['particles']} discs ({res['scene']}), {res['pairs']} listed pairs, "
+          f"{res['contacts']} contacts; axial rate {res['axial_strain_rate_per_s']:.3g} /s")
+    print(f"ours:   {res['ms_per_step']:.4f} ms/step  {res['particle_steps_per_s']:.3g} particle-steps/s  "
+          f"({res['ns_per_pair']:.1f} ns per listed pair)  threads {res['threads']}  "
+          f"steps {res['steps']} (+{res['warmup_steps']} warm-up)")
+    print(f"        neighbour rebuilds {res['neighbour_rebuilds']}  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
+          f"engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
+    if "lammps_ms_per_step" in res:
+        print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (1 process, {res['lammps_version']}), "
+              f"neighbour builds {res['lammps_neighbour_builds']}")
+        print(f"ratio ours/LAMMPS: {res['ratio']:.3f}")
+    return 0

@@ -1,0 +1,42 @@
+"""Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, so 1 and 2
+numba threads give bit-identical states (scene large enough for several pair and particle chunks)."""
+import numba
+import numpy as np
+import pytest
+
+from pipeline.bench.scene import hex_scene
+from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem.contact import PAIR_CHUNK
+from pipeline.dem.integrate import PARTICLE_CHUNK
+
+from .helpers import KN, KT, RHO, THICK
+
+
+def _run(threads):
+    pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
+    assert len(r) > PARTICLE_CHUNK and 3 * len(r) > 2 * PAIR_CHUNK
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, local_damping=0.05)
+    rng = np.random.default_rng(0)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=5e-5,
+                     velocities=rng.normal(0, 0.5, (len(r), 2)))
+    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e6, 0.0),
+                          servo_gain=1e-2, max_strain_rate=50.0)
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        sim.run(400, control, record_every=150)
+    finally:
+        numba.set_num_threads(old)
+    return sim
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_one_and_two_threads_bit_identical():
+    a, b = _run(1), _run(2)
+    assert a._nl.meta[2] > 1  # the list was rebuilt during the run
+    sa, sb = a.state(), b.state()
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    ma, mb = a.measure(), b.measure()
+    for k in ma:
+        np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)

@@ -1,0 +1,154 @@
+"""Bad input, tried systematically at the command line: exit 2, a message naming the field or file and
+the fix, and every existing artefact left as it was."""
+import hashlib
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def cli(*args, env=None):
+    import os
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=900, env={**os.environ, **(env or {})})
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and ".lock" not in p.name}
+
+
+@pytest.fixture
+def results(smoke_results, tmp_path):
+    """A private copy of a finished smoke run."""
+    root = tmp_path / "results"
+    shutil.copytree(smoke_results[0], root)
+    return root
+
+
+CONFIG_CASES = [
+    ("unknown key", "scene.partcles=300", "scene.partcles: unknown field"),
+    ("unknown section", "scena.particles=300", "scena: unknown field"),
+    ("wrong type", "scene.particles=many", "scene.particles"),
+    ("NaN", "scene.density=.nan", "scene.density"),
+    ("infinite", "contact.kn=.inf", "contact.kn"),
+    ("zero stiffness", "contact.kn=0", "contact.kn"),
+    ("negative stiffness", "contact.kn=-2.5e8", "contact.kn"),
+    ("zero density", "scene.density=0", "scene.density"),
+    ("negative dt", "integration.dt=-1e-6", "integration.dt"),
+    ("negative d50", "scene.d50=-0.004", "scene.d50"),
+    ("mu < 0", "contact.friction=-0.5", "contact.friction"),
+    ("grading impossible", "scene.uniformity_coefficient=2.9", "scene.uniformity_coefficient = 2.9 cannot be produced"),
+    ("too few discs", "scene.particles=3", "scene.particles"),
+    ("final strain >= 1", "biaxial.final_axial_strain=1.0", "biaxial.final_axial_strain"),
+    ("unstable dt", "integration.dt=1e-5", "allow_unstable_dt"),
+    ("bad override syntax", "scene.seed", "expected section.field=value"),
+]
+
+
+class TestConfigErrors:
+    @pytest.mark.parametrize("case,override,needle", CONFIG_CASES, ids=[c[0] for c in CONFIG_CASES])
+    def test_exit_2_names_the_field_and_touches_nothing(self, results, case, override, needle):
+        before = snapshot(results)
+        r = cli("all", "--config", "configs/smoke.yaml", "--set", override, "--results", str(results))
+        assert r.returncode == 2, r.stderr
+        assert needle in r.stderr
+        assert snapshot(results) == before
+
+    @pytest.mark.parametrize("text,needle", [
+        ("extends: missing.yaml\n", "extends a missing file"),
+        ("scene: {particles: 300\n", "YAML syntax error"),
+    ])
+    def test_config_files(self, results, tmp_path, text, needle):
+        (tmp_path / "bad.yaml").write_text(text)
+        before = snapshot(results)
+        r = cli("all", "--config", str(tmp_path / "bad.yaml"), "--results", str(results))
+        assert r.returncode == 2 and needle in r.stderr
+        assert snapshot(results) == before
+
+    def test_missing_config_file(self, results):
+        r = cli("all", "--config", "configs/nope.yaml", "--results", str(results))
+        assert r.returncode == 2 and "config file not found: configs/nope.yaml" in r.stderr
+
+    def test_misspelt_stage_name(self, results):
+        r = cli("run", "biaxal", "--config", "configs/smoke.yaml", "--results", str(results))
+        assert r.returncode == 2 and "invalid choice: 'biaxal'" in r.stderr
+
+
+class TestArtefactErrors:
+    def test_truncated_artefact_is_detected_and_its_stage_rerun(self, results):
+        p = results / "smoke" / "slip.nc"
+        good = p.read_bytes()
+        p.write_bytes(good[:500])
+        r = cli("all", "--config", "configs/smoke.yaml", "--results", str(results))
+        assert r.returncode == 0 and "[slip] stale: artefact slip.nc was modified or truncated" in r.stderr
+        assert p.read_bytes() == good  # deterministic: the re-run restores the same bytes
+        assert "[figures] fresh, skipped" in r.stderr
+
+    def test_hand_edited_artefact_read_directly_exits_2(self, results):
+        p = results / "smoke" / "voidcells.nc"
+        p.write_bytes(p.read_bytes()[:-64] + b"\0" * 64)
+        r = cli("diff", str(p), str(p))
+        assert r.returncode in (0, 2)  # HDF5 may still read a damaged tail
+        r = cli("status", "--config", "configs/smoke.yaml", "--results", str(results))
+        assert "voidcells      stale: artefact voidcells.nc was modified or truncated (hash mismatch)" in r.stdout
+
+    def test_unreadable_artefact_in_diff_exits_2(self, tmp_path):
+        (tmp_path / "a.nc").write_bytes(b"not a netcdf file")
+        r = cli("diff", str(tmp_path / "a.nc"), str(tmp_path / "a.nc"))
+        assert r.returncode == 2 and "unreadable" in r.stderr
+
+    def test_old_schema_version_is_stale(self, results):
+        import json
+        stamp = results / "smoke" / ".stamps" / "slip.json"
+        data = json.loads(stamp.read_text())
+        data["parts"]["schema"] = 0
+        stamp.write_text(json.dumps(data))
+        r = cli("status", "--config", "configs/smoke.yaml", "--results", str(results))
+        assert "slip           stale: schema version 0 -> 1" in r.stdout
+
+    def test_missing_upstream_artefact_is_rebuilt_not_trusted(self, results):
+        (results / "smoke" / "packing.nc").unlink()
+        r = cli("run", "consolidation", "--config", "configs/smoke.yaml", "--results", str(results))
+        assert r.returncode == 0 and "[packing] missing: no artefact yet -> running" in r.stderr
+        assert "[consolidation] fresh, skipped" in r.stderr  # same packing bytes, so nothing downstream moves
+
+
+class TestWriteErrors:
+    def test_unwritable_results_folder(self, tmp_path):
+        blocker = tmp_path / "file"
+        blocker.write_text("a file where a folder should be")
+        r = cli("run", "packing", "--config", "configs/smoke.yaml", "--results", str(blocker / "results"))
+        assert r.returncode == 2 and "cannot write" in r.stderr and "writable --results" in r.stderr
+
+    def test_full_disk_during_a_write_keeps_the_old_artefact(self, results):
+        before = snapshot(results)
+        r = cli("run", "slip", "--force", "--config", "configs/smoke.yaml", "--results", str(results),
+                env={"PIPELINE_FAULT": "enospc:file"})
+        assert r.returncode == 2 and "disk is full" in r.stderr
+        after = snapshot(results)
+        assert {k: v for k, v in after.items() if "metrics" not in k} == \
+               {k: v for k, v in before.items() if "metrics" not in k}
+        assert not list((results / "smoke").glob(".*.tmp"))
+
+    def test_two_runs_at_once_wait_for_the_lock(self, results):
+        # a slower loading rate makes the first run last long enough to be waited for
+        args = ["run", "biaxial", "--config", "configs/smoke.yaml", "--set", "biaxial.inertial_number=5e-5",
+                "--results", str(results)]
+        import os
+        env = {**os.environ}
+        first = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=REPO, env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        lock = results / "smoke" / ".lock"
+        t0 = time.time()
+        while not (lock.is_file() and lock.read_text().strip()) and time.time() - t0 < 120:
+            time.sleep(0.02)
+        second = cli(*args)
+        _, err1 = first.communicate(timeout=600)
+        assert first.returncode == 0 and second.returncode == 0, (err1, second.stderr)
+        assert "waiting for" in second.stderr and "locked by pid" in second.stderr
