@@ -47,7 +47,7 @@ consolidation:
 biaxial:
   inertial_number: 2.0e-4       # open: quasi-static (I << 1e-3); see the rate study in README
   final_axial_strain: 0.25      # open: well into the critical state
-  servo_gain: 2.0e-2
+  servo_gain: 0.1               # open: sigma11 RMS deviation 0.24 % (0.02: 1.2 %; 0.05: 0.50 %), peak unchanged
   max_strain_rate_factor: 10.0
   local_damping: 0.0
   record_every_strain: 5.0e-4

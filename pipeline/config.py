@@ -7,7 +7,6 @@ file may ``extends: other.yaml`` (resolved relative to itself) and override a fe
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Literal
 
@@ -106,7 +105,7 @@ class BiaxialConfig(Section):
     inertial_number: float = Field(1e-3, gt=0, le=1.0,
                                    description="loading rate as I = eps_rate d50 sqrt(rho/p) [1]")
     final_axial_strain: float = Field(0.25, gt=0, lt=1.0, description="stop at this eps22 [1]")
-    servo_gain: float = Field(2e-2, gt=0, le=1.0, description="sigma11 servo gain [1]")
+    servo_gain: float = Field(0.1, gt=0, le=1.0, description="sigma11 servo gain [1]")
     max_strain_rate_factor: float = Field(10.0, gt=0, description="servo rate cap / axial rate [1]")
     local_damping: float = Field(0.0, ge=0, lt=1.0, description="Cundall damping during loading [1]")
     record_every_strain: float = Field(5e-4, gt=0, lt=0.1, description="time series interval in eps22 [1]")
@@ -164,7 +163,7 @@ class ExecutionConfig(Section):
 class PipelineConfig(Section):
     """The whole scene and every stage's settings."""
 
-    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="results folder name")
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.=-]+$", description="results folder name")
     scene: SceneConfig = SceneConfig()
     contact: ContactConfig = ContactConfig()
     integration: IntegrationConfig = IntegrationConfig()
@@ -208,11 +207,6 @@ class PipelineConfig(Section):
     @property
     def dt_ratio(self) -> float:
         return self.integration.dt / self.dt_critical
-
-    def section_json(self, names: tuple[str, ...]) -> str:
-        """Canonical JSON of the named sections (the cache key's config part)."""
-        dump = self.model_dump(mode="json")
-        return json.dumps({n: dump[n] for n in names}, sort_keys=True, separators=(",", ":"))
 
 
 # ---------------------------------------------------------------------------- loading

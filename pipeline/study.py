@@ -27,9 +27,11 @@ from pipeline.artefacts import var
 from pipeline.config import ConfigError, PipelineConfig, build_config
 from pipeline.graph import StageOutput
 
-#: Accuracy grid: inertial numbers and time steps (as factors of the configured dt).
-INERTIAL_NUMBERS = (1e-2, 3e-3, 1e-3, 4e-4, 2e-4, 1e-4)
+#: Accuracy grid: inertial numbers x time steps (as factors of the configured dt), plus the
+#: slowest rate at the configured dt alone (the reference: halving the default rate).
+INERTIAL_NUMBERS = (1e-2, 3e-3, 1e-3, 4e-4, 2e-4)
 DT_FACTORS = (0.5, 1.0, 1.5)
+EXTRA_RUNS = ((1e-4, 1.0),)
 SEEDS = (2, 3, 4)
 
 
@@ -75,12 +77,11 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     cons = inputs["consolidation"]
     base_dt = cfg.integration.dt
     jobs, meta = [], []
-    for inertial in INERTIAL_NUMBERS:
-        for f in DT_FACTORS:
-            v = _variant(cfg, biaxial__inertial_number=inertial, integration__dt=base_dt * f,
-                         integration__allow_unstable_dt=True)
-            jobs.append((v.model_dump_json(), cons, f"I={inertial:g} dt={base_dt * f:g}"))
-            meta.append({"inertial_number": inertial, "dt": base_dt * f, "seed": cfg.scene.seed})
+    for inertial, f in [(i, f) for i in INERTIAL_NUMBERS for f in DT_FACTORS] + list(EXTRA_RUNS):
+        v = _variant(cfg, biaxial__inertial_number=inertial, integration__dt=base_dt * f,
+                     integration__allow_unstable_dt=True)
+        jobs.append((v.model_dump_json(), cons, f"I={inertial:g} dt={base_dt * f:g}"))
+        meta.append({"inertial_number": inertial, "dt": base_dt * f, "seed": cfg.scene.seed})
     seed_jobs = []
     for seed in SEEDS:
         v = _variant(cfg, scene__seed=seed)
@@ -92,6 +93,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
 
     crit_from = cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
     grid = np.linspace(0.0, cfg.biaxial.final_axial_strain, 501)
+    # the most accurate run: the slowest loading, then the smallest dt
     ref_i = min(range(len(meta)), key=lambda k: (meta[k]["inertial_number"], meta[k]["dt"]))
     ref = runs[ref_i]
     ref_m = curve_measures(ref["eps"], ref["ratio"], ref["void"], crit_from)
@@ -273,3 +275,35 @@ def _markdown(df: pd.DataFrame) -> str:
     lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- consolidation scan
+
+CONFINING_STRESSES = (2.5e6, 3.0e6, 3.5e6)
+COMPACTION_FRICTIONS = (0.0, 0.02, 0.05)
+
+
+def _consolidation_run(args) -> dict:
+    cfg_json, packing_ds = args
+    from stages import consolidation
+    cfg = PipelineConfig.model_validate_json(cfg_json)
+    m = consolidation.compute(cfg, {"packing": packing_ds}).metrics
+    return {"confining_stress": cfg.consolidation.confining_stress,
+            "compaction_friction": cfg.consolidation.compaction_friction,
+            "e0": m["e0"], "mean_overlap_over_d50": m["mean_overlap_over_d50"], "coordination": m["coordination"]}
+
+
+def consolidation_scan(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    """e0 and mean overlap after consolidation against confining stress and compaction friction."""
+    jobs = [(_variant(cfg, consolidation__confining_stress=p, consolidation__compaction_friction=mu).model_dump_json(),
+             inputs["packing"]) for p in CONFINING_STRESSES for mu in COMPACTION_FRICTIONS]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        table = pd.DataFrame(list(pool.map(_consolidation_run, jobs)))
+    table["e0_minus_paper"] = table.e0 - 0.15
+    table["overlap_rel_to_paper"] = table.mean_overlap_over_d50 / 1.01e-2 - 1
+    units = {"confining_stress": "Pa"}
+    ds = xr.Dataset({c: var(("run",), table[c].values, units.get(c, "1"), c.replace("_", " ")) for c in table.columns})
+    ds.attrs["title"] = "consolidation scan: e0 and mean overlap against the protocol"
+    md = _markdown(table)
+    return StageOutput(ds, {"runs": len(table)}, {"consolidation_scan.csv": table.to_csv(index=False).encode(),
+                                                   "consolidation_scan.md": md.encode()})

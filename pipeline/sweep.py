@@ -22,18 +22,17 @@ variants and variants whose config is invalid are all a :class:`ConfigError` (th
 before any work starts.
 
 Every variant is a full ``python -m pipeline all`` run in its own results folder
-``DIR/<sweep>__<key>=<value>__...`` (characters outside ``[A-Za-z0-9_.=-]`` become ``_``; while
-``PipelineConfig.name`` does not accept ``=``, ``-`` is used between key and value instead).
+``DIR/<sweep>__<key>=<value>__...`` (characters outside ``[A-Za-z0-9_.=-]`` become ``_``).
 The equivalent serial command of each variant is printed by ``--dry-run``::
 
     python -m pipeline all --config configs/smoke.yaml --set contact.friction=0.3 --set scene.seed=1 \\
-        --set name=smoke-friction__contact.friction-0.3__scene.seed-1
+        --set name=smoke-friction__contact.friction=0.3__scene.seed=1
 
 Sharing: every variant's Graph uses ``DIR/.shared/`` as its shared cache, so a stage whose cache
-key another variant has already produced is copied, not recomputed.  The keys hash each stage's
-*whole* config sections: variants differing only in ``slip.*`` share packing to voidcells,
-``biaxial.*`` share packing and consolidation, ``scene.seed`` or anything in ``contact``
-(including ``contact.friction``, although packing compacts frictionlessly) share nothing.
+key another variant has already produced is copied, not recomputed.  The keys hash the config
+each stage reads (its sections, less fields it declares it never reads): variants differing only
+in ``slip.*`` share packing to voidcells, ``biaxial.*`` share packing and consolidation,
+``contact.friction`` share the (frictionless) packing, ``scene.seed`` share nothing.
 The client plans this from the configs: a variant that shares stages with an earlier variant
 waits for it (its "leader") so they are computed once; if the leader fails, it computes them
 itself.  Concurrent writes to the shared cache are safe anyway: files are written atomically,
@@ -52,7 +51,8 @@ Running:
       python -m pipeline sweep configs/sweeps/paper-friction.yaml --scheduler tcp://host:8786 \\
           --results /shared/results
 
-  A worker refuses a task if its code differs from the client's (the cache keys would differ).
+  A variant whose worker runs different stage code than the client's is flagged with a warning
+  (its cache keys record the code it really used).
 
 A worker dying mid-variant costs only that task: the scheduler reschedules it (up to
 ``distributed.scheduler.allowed-failures`` deaths) and a task that raised is retried
@@ -229,7 +229,7 @@ def stage_signatures(cfg: PipelineConfig, stages=None) -> dict[str, str]:
         from stages import STAGES as stages
     sig: dict[str, str] = {}
     for st in stages:
-        blob = json.dumps([cfg.section_json(st.sections), [sig[i] for i in st.inputs]])
+        blob = json.dumps([st.config_sections(cfg), [sig[i] for i in st.inputs]], sort_keys=True)
         sig[st.name] = hashlib.sha256(blob.encode()).hexdigest()
     return sig
 
@@ -355,9 +355,7 @@ def run_variant(base: str, overrides: list[str], results_root: str, log_path: st
     from pipeline.lock import folder_lock
     from stages import STAGES
 
-    if code_fingerprint is not None and _code_fingerprint() != code_fingerprint:
-        raise RuntimeError(f"worker pid {os.getpid()} on {os.uname().nodename} runs different code "
-                           f"({REPO_ROOT}) than the client: check out the same commit on every worker")
+    code_differs = code_fingerprint is not None and _code_fingerprint() != code_fingerprint
     cfg = load_config(base, overrides)
     actions: dict[str, str] = {}
     t0 = time.perf_counter()
@@ -370,13 +368,17 @@ def run_variant(base: str, overrides: list[str], results_root: str, log_path: st
                 actions[m.group(1)] = {"copied from the shared cache": "copied", "running": "computed",
                                        None: "fresh"}[m.group(2)]
         log(f"=== {cfg.name}: pid {os.getpid()} on {os.uname().nodename}, {time.strftime('%Y-%m-%d %H:%M:%S')}")
+        if code_differs:
+            log(f"warning: this worker's code ({REPO_ROOT}) differs from the client's: the stage code "
+                f"changed during the sweep, or workers run another checkout")
         with redirect_stderr(logf):
             graph = Graph(STAGES, cfg, results_root, log=log, shared_cache=Path(results_root) / ".shared")
             with folder_lock(graph.folder):
                 graph.run(STAGES[-1].name)
         log(f"=== {cfg.name}: done in {time.perf_counter() - t0:.1f} s")
     return {"name": cfg.name, "metrics": graph.metrics(), "actions": actions,
-            "wall_s": time.perf_counter() - t0, "worker": f"{os.uname().nodename}:{os.getpid()}"}
+            "wall_s": time.perf_counter() - t0, "worker": f"{os.uname().nodename}:{os.getpid()}",
+            "code_differs": code_differs}
 
 
 # ---------------------------------------------------------------------------- the client
@@ -498,6 +500,9 @@ def _run(client, sweep: Sweep, results: Path, interval: float) -> dict[str, dict
                 summary = ", ".join(f"{k} {sum(a == k for a in acts.values())}"
                                     for k in ("computed", "copied", "fresh") if k in acts.values())
                 _say(f"  done {name} in {outcomes[name]['wall_s']:.1f} s on {outcomes[name]['worker']} ({summary})")
+                if outcomes[name].get("code_differs"):
+                    _say(f"  warning: {name} ran with different stage code than the client's (edited during "
+                         f"the sweep, or another checkout on that worker); its cache keys record the code it used")
             else:
                 exc = fut.exception()
                 outcomes[name] = {"name": name, "error": f"{type(exc).__name__}: {exc}"}

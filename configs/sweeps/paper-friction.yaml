@@ -1,7 +1,7 @@
 # Friction sweep at paper scale (4000 discs, configs/paper.yaml): 3 friction coefficients x 3 seeds.
 # About 2 minutes per variant per core.  Run on a cluster:
 #   python -m pipeline sweep configs/sweeps/paper-friction.yaml --scheduler tcp://host:8786 --results /shared/results
-# Schema and sharing: pipeline/sweep.py.
+# Schema and sharing: pipeline/sweep.py. The variants of one seed share their (frictionless) packing.
 name: paper-friction
 base: ../paper.yaml
 grid:

@@ -1,7 +1,6 @@
 # Friction sweep of the smoke scene (300 discs): 3 friction coefficients x 2 seeds = 6 variants.
 # Run: python -m pipeline sweep configs/sweeps/smoke-friction.yaml [--workers N | --scheduler tcp://host:8786]
-# Schema and sharing: pipeline/sweep.py.  Every variant differs in contact or scene.seed, which
-# every simulation stage's cache key reads, so the variants share no stage.
+# Schema and sharing: pipeline/sweep.py. The variants of one seed share their (frictionless) packing.
 name: smoke-friction
 base: ../smoke.yaml
 grid:

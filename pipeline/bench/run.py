@@ -5,7 +5,7 @@ Scene (the paper's grading and contact law, configs/paper.yaml unless --config):
   * N = 4000 k^2 (16000, 64000, 256000, ...): that 4000-disc packing tiled k x k periodically
     (:func:`tile_state`: the same periodic medium, contacts and tangential springs copied);
   * any other N (e.g. 1000): packed and consolidated at N with the project's packing and
-    consolidation stages (slow: minutes).
+    consolidation stages (slow: minutes), cached in ~/.cache/dem-bench/ ($XDG_CACHE_HOME) for later runs.
 Particles are then renumbered along a Morton curve (:func:`pipeline.dem.space.spatial_order`) so
 that neighbours are close in memory (``--no-sort`` keeps the stage's order).
 
@@ -86,24 +86,34 @@ def _state_from_dataset(path):
         return {k: np.asarray(ds[k].values) for k in keys if k in ds}
 
 
+def _cache_dir() -> Path:
+    import os
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dem-bench"
+
+
 def _consolidated_state(cfg, n: int, packing: str | None, log):
-    """(state dict, how) of a consolidated packing of n discs (see module docstring)."""
+    """(state dict, how) of a consolidated packing whose size divides n as N0 k^2 (see module docstring)."""
     path = Path(packing) if packing else ROOT / "results" / cfg.name / "consolidation.nc"
-    base_n = cfg.scene.particles
-    k = int(round(math.sqrt(n / base_n))) if n >= base_n else 0
-    if k >= 1 and k * k * base_n == n and path.exists():
-        st = _state_from_dataset(path)
-        if k == 1:
-            return st, f"consolidated packing {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
-        return st, f"{base_n}-disc consolidated packing tiled {k}x{k}"
-    log(f"building a consolidated packing of {n} discs with the packing and consolidation stages ...")
+    cached = _cache_dir() / f"{cfg.name}_consolidation_{n}.nc"
+    for src in (path, cached):
+        if src.exists():
+            st = _state_from_dataset(src)
+            base_n = len(st["radii"])
+            k = int(round(math.sqrt(n / base_n)))
+            if k >= 1 and k * k * base_n == n:
+                name = str(src.relative_to(ROOT)) if src.is_relative_to(ROOT) else str(src)
+                return st, (f"consolidated packing {name}" if k == 1 else
+                            f"{base_n}-disc consolidated packing {name} tiled {k}x{k}")
+    log(f"building a consolidated packing of {n} discs with the packing and consolidation stages "
+        f"(cached in {cached}) ...")
     from stages import consolidation, packing as packing_stage
+    from stages.common import state_dataset  # noqa: F401  (the stage output already is a state dataset)
     cfg_n = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"particles": n})})
     p = packing_stage.compute(cfg_n, {})
-    c = consolidation.compute(cfg_n, {"packing": p.dataset if hasattr(p, "dataset") else p[0]})
-    ds = c.dataset if hasattr(c, "dataset") else c[0]
-    keys = json.loads(ds.attrs["state_keys"])
-    return {kk: np.asarray(ds[kk].values) for kk in keys if kk in ds}, f"packed and consolidated at N = {n} by the stages"
+    c = consolidation.compute(cfg_n, {"packing": p.dataset})
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    c.dataset.to_netcdf(cached)
+    return _state_from_dataset(cached), f"packed and consolidated at N = {n} by the stages"
 
 
 def build_scene(cfg, n: int, packing: str | None = None, sort: bool = True, log=lambda m: None) -> tuple[dict, str]:
@@ -139,6 +149,7 @@ def bench(args, log=lambda m: None) -> dict:
     law = contact_law(cfg, local_damping=cfg.biaxial.local_damping)
     sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
                      spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
+    sim.threads = int(args.threads)
     sched = loading_schedule(cfg)
     p0 = cfg.consolidation.confining_stress
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, sched["rate"]), target_stress=(p0, 0.0),
@@ -153,7 +164,7 @@ def bench(args, log=lambda m: None) -> dict:
     sim.run(args.steps, control, record_every=args.steps)
     el = time.perf_counter() - t0
     n = sim.n_particles
-    res = dict(particles=n, steps=int(args.steps), threads=int(numba.get_num_threads()),
+    res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads),
                ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
                ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,

@@ -3,8 +3,15 @@
 Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step.
 Modules: space (periodic cell), neighbours (Verlet cell list), contact (contact law kernel),
 integrate (step loop, cell control, energy bookkeeping), measure, stability.
+Threads: Simulation.threads (default $DEM_THREADS or 1); results are bit-identical for any thread count.
 """
-from .simulation import CellControl, ContactLaw, Simulation
-from .stability import InstabilityError, critical_time_step
+import numba as _numba
+
+from .simulation import CellControl, ContactLaw, Simulation  # noqa: E402
+from .simulation import default_threads as _default_threads  # noqa: E402
+from .stability import InstabilityError, critical_time_step  # noqa: E402
+
+# direct kernel calls outside a Simulation block also default to $DEM_THREADS or 1 thread
+_numba.set_num_threads(_default_threads())
 
 __all__ = ["ContactLaw", "CellControl", "Simulation", "InstabilityError", "critical_time_step"]

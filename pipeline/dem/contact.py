@@ -23,6 +23,8 @@ Energy increments per step (track_energy; see integrate.py for the balance):
 import numpy as np
 from numba import njit, prange
 
+from ._parallel import twins
+
 # indices of the energy counter array (J, cumulative)
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
 N_ENERGY = 5
@@ -35,8 +37,7 @@ N_PART = 7
 OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 
 
-@njit(cache=True, parallel=True)
-def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, M, energy):
     """Contact forces of all listed pairs, in key order, in parallel over fixed chunks of PAIR_CHUNK pairs.
 
@@ -86,6 +87,9 @@ def pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpa
     return bad
 
 
+pair_forces, pair_forces_serial = twins(_pair_forces)
+
+
 @njit(cache=True, parallel=True)
 def pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
     """cdamp[k] = c_n = 2 beta_n sqrt(m_eff kn) of each listed pair (set after every rebuild and law change)."""
@@ -108,13 +112,16 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     e_vn = 0.0
     e_vt = 0.0
     bad = -1
+    # the cell and its rate in locals: stores to the pair arrays cannot alias them
+    h00, h01, h10, h11 = Hm[0, 0], Hm[0, 1], Hm[1, 0], Hm[1, 1]
+    g00, g01, g10, g11 = Hdot[0, 0], Hdot[0, 1], Hdot[1, 0], Hdot[1, 1]
     for k in range(k0, k1):
         i = pi[k]
         j = pj[k]
         dx = (s[j, 0] - s[i, 0]) + (pT[k, 0] + img[j, 0] - img[i, 0])
         dy = (s[j, 1] - s[i, 1]) + (pT[k, 1] + img[j, 1] - img[i, 1])
-        bx = Hm[0, 0] * dx + Hm[0, 1] * dy
-        by = Hm[1, 0] * dx + Hm[1, 1] * dy
+        bx = h00 * dx + h01 * dy
+        by = h10 * dx + h11 * dy
         rr = r[i] + r[j]
         d2 = bx * bx + by * by
         if not d2 < rr * rr:
@@ -139,8 +146,8 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         if update:
             # relative velocity of the contact points, affine part Hdot d included
             wr = w[i] * r[i] + w[j] * r[j]
-            dvx = v[j, 0] - v[i, 0] + Hdot[0, 0] * dx + Hdot[0, 1] * dy + wr * ny
-            dvy = v[j, 1] - v[i, 1] + Hdot[1, 0] * dx + Hdot[1, 1] * dy - wr * nx
+            dvx = v[j, 0] - v[i, 0] + g00 * dx + g01 * dy + wr * ny
+            dvy = v[j, 1] - v[i, 1] + g10 * dx + g11 * dy - wr * nx
             vn = dvx * nx + dvy * ny
             if beta_n > 0.0:
                 fnt = fel - cdamp[k] * vn

@@ -33,8 +33,9 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, OK,
-                      pair_damping, pair_forces)
-from .neighbours import rebuild, rebuild_due
+                      pair_damping, pair_forces, pair_forces_serial)
+from ._parallel import twins
+from .neighbours import max_displacement2, rebuild, rebuild_due
 
 # indices into the float control array
 C_MODE0, C_MODE1, C_RATE0, C_RATE1, C_TARGET0, C_TARGET1, C_GAIN, C_MAXRATE, C_THICK = range(9)
@@ -66,15 +67,32 @@ def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
             Hdot[a, a] = rate * Hm[a, a]
 
 
+def _drift(s, img, v, Hm, dt, s_ref, img_ref):
+    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks; returns the
+    largest squared displacement (m^2) since the last rebuild (neighbours.needs_rebuild's measure; a max,
+    exact in any order), for neighbours.rebuild_due."""
+    n = s.shape[0]
+    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
+    cmax = np.zeros(n_chunks)
+    for c in prange(n_chunks):
+        p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
+        _drift_range(p0, p1, s, img, v, Hm, dt)
+        cmax[c] = max_displacement2(p0, p1, s, img, Hm, s_ref, img_ref)
+    m2 = 0.0
+    for c in range(n_chunks):
+        if cmax[c] > m2:
+            m2 = cmax[c]
+    return m2
+
+
 @njit(cache=True)
-def drift(s, img, v, Hm, dt):
-    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2)."""
+def _drift_range(p0, p1, s, img, v, Hm, dt):
     det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
     i00 = Hm[1, 1] / det
     i01 = -Hm[0, 1] / det
     i10 = -Hm[1, 0] / det
     i11 = Hm[0, 0] / det
-    for p in range(s.shape[0]):
+    for p in range(p0, p1):
         vx = v[p, 0] * dt
         vy = v[p, 1] * dt
         s[p, 0] += i00 * vx + i01 * vy
@@ -92,128 +110,19 @@ def drift(s, img, v, Hm, dt):
                 s[p, a] = x
 
 
-@njit(cache=True, parallel=True)
-def drift_max_disp(s, img, v, Hm, dt, s_ref, img_ref):
-    """drift() in parallel over fixed particle chunks, also returning the largest squared Cartesian
-    displacement since the last rebuild (as neighbours.needs_rebuild measures it; a max, so exact
-    in any order)."""
-    n = s.shape[0]
-    det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
-    i00 = Hm[1, 1] / det
-    i01 = -Hm[0, 1] / det
-    i10 = -Hm[1, 0] / det
-    i11 = Hm[0, 0] / det
-    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
-    cmax = np.zeros(n_chunks)
-    for c in prange(n_chunks):
-        m2 = 0.0
-        for p in range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)):
-            vx = v[p, 0] * dt
-            vy = v[p, 1] * dt
-            s[p, 0] += i00 * vx + i01 * vy
-            s[p, 1] += i10 * vx + i11 * vy
-            for a in range(2):
-                x = s[p, a]
-                if x < 0.0 or x >= 1.0:
-                    k = np.floor(x)
-                    x -= k
-                    img[p, a] += np.int64(k)
-                    if x >= 1.0:
-                        x = 0.0
-                        img[p, a] += 1
-                    s[p, a] = x
-            dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
-            dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
-            ux = Hm[0, 0] * dx + Hm[0, 1] * dy
-            uy = Hm[1, 0] * dx + Hm[1, 1] * dy
-            u2 = ux * ux + uy * uy
-            if u2 > m2:
-                m2 = u2
-        cmax[c] = m2
-    m2 = 0.0
-    for c in range(n_chunks):
-        if cmax[c] > m2:
-            m2 = cmax[c]
-    return m2
-
-
-@njit(cache=True, parallel=True)
-def gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, alpha, dt, has_friction,
-                track, jump_frac, energy):
-    """gather() then kick() per particle, in parallel over fixed particle chunks (one pass instead of
-    two; same arithmetic). The local-damping energy is summed per chunk, chunks combined in order.
-    Returns (code, first failing particle) like kick()."""
+def _gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
+    """Net contact force F (N, 2) and torque tq (N,) per particle: a gather over its pairs in key order.
+    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k).
+    Parallel over particle chunks (each particle writes only its own entries: no races)."""
     n = F.shape[0]
-    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
-    cdl = np.zeros(n_chunks)
-    ccode = np.zeros(n_chunks, np.int64)
-    cidx = np.full(n_chunks, -1, np.int64)
-    for c in prange(n_chunks):
-        dl = 0.0
-        for p in range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)):
-            # gather: net contact force and torque over the particle's pairs in key order
-            fx = 0.0
-            fy = 0.0
-            t = 0.0
-            for e in range(csr_start[p], csr_start[p + 1]):
-                k = csr_ent[e] >> 1
-                if inc[k]:
-                    if csr_ent[e] & 1:
-                        fx += fpair[k, 0]
-                        fy += fpair[k, 1]
-                    else:
-                        fx -= fpair[k, 0]
-                        fy -= fpair[k, 1]
-                    t += tcp[k]
-            F[p, 0] = fx
-            F[p, 1] = fy
-            tq[p] = -r[p] * t
-            # kick with Cundall local damping
-            for a in range(2):
-                f = F[p, a]
-                vo = v[p, a]
-                fl = 0.0
-                if alpha > 0.0:
-                    fl = -alpha * abs(f) * np.sign(vo)
-                vn = vo + (f + fl) * inv_m[p] * dt
-                v[p, a] = vn
-                if track and alpha > 0.0:
-                    dl -= fl * 0.5 * (vo + vn) * dt
-            if has_friction:
-                tp = tq[p]
-                wo = w[p]
-                tl = 0.0
-                if alpha > 0.0:
-                    tl = -alpha * abs(tp) * np.sign(wo)
-                wn = wo + (tp + tl) * inv_I[p] * dt
-                w[p] = wn
-                if track and alpha > 0.0:
-                    dl -= tl * 0.5 * (wo + wn) * dt
-            if ccode[c] == OK:
-                if not (np.isfinite(v[p, 0]) and np.isfinite(v[p, 1]) and np.isfinite(w[p])):
-                    ccode[c] = ERR_NONFINITE
-                    cidx[c] = p
-                else:
-                    lim = jump_frac * r[p] / dt
-                    if v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] > lim * lim or abs(w[p]) * r[p] > lim:
-                        ccode[c] = ERR_JUMP
-                        cidx[c] = p
-        cdl[c] = dl
-    for c in range(n_chunks):
-        if ccode[c] != OK:
-            return ccode[c], cidx[c]
-    dl = 0.0
-    for c in range(n_chunks):
-        dl += cdl[c]
-    energy[E_LOCAL] += dl
-    return OK, -1
+    for c in prange((n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK):
+        _gather_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), csr_start, csr_ent, inc, fpair, tcp,
+                      r, F, tq)
 
 
 @njit(cache=True)
-def gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
-    """Net contact force F (N, 2) and torque tq (N,) per particle: a gather over its pairs in key order.
-    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k)."""
-    for p in range(F.shape[0]):
+def _gather_range(p0, p1, csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
+    for p in range(p0, p1):
         fx = 0.0
         fy = 0.0
         t = 0.0
@@ -232,12 +141,34 @@ def gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
         tq[p] = -r[p] * t
 
 
-@njit(cache=True)
-def kick(F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac, energy):
+def _kick(F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac, energy):
     """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v) per component.
-    Returns (code, particle): ERR_NONFINITE or ERR_JUMP (|v| dt or |w| r dt > jump_frac r) or OK."""
+    Returns (code, particle): ERR_NONFINITE or ERR_JUMP (|v| dt or |w| r dt > jump_frac r) or OK.
+    Parallel over fixed particle chunks; the local-damping energy is summed per chunk and the
+    chunk sums are added in chunk order (independent of the thread count)."""
+    n = F.shape[0]
+    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
+    cdl = np.zeros(n_chunks)
+    ccode = np.zeros(n_chunks, np.int64)
+    cidx = np.full(n_chunks, -1, np.int64)
+    for c in prange(n_chunks):
+        cdl[c], ccode[c], cidx[c] = _kick_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), F, tq, v, w,
+                                                inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac)
+    for c in range(n_chunks):
+        if ccode[c] != OK:
+            return ccode[c], cidx[c]
     dl = 0.0
-    for p in range(F.shape[0]):
+    for c in range(n_chunks):
+        dl += cdl[c]
+    energy[E_LOCAL] += dl
+    return OK, -1
+
+
+@njit(cache=True)
+def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
+    """kick() for particles p0 <= p < p1: returns (local-damping energy, code, particle)."""
+    dl = 0.0
+    for p in range(p0, p1):
         for a in range(2):
             f = F[p, a]
             vo = v[p, a]
@@ -259,20 +190,49 @@ def kick(F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac
             if track and alpha > 0.0:
                 dl -= tl * 0.5 * (wo + wn) * dt
         if not (np.isfinite(v[p, 0]) and np.isfinite(v[p, 1]) and np.isfinite(w[p])):
-            return ERR_NONFINITE, p
+            return dl, ERR_NONFINITE, p
         lim = jump_frac * r[p] / dt
         if v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] > lim * lim or abs(w[p]) * r[p] > lim:
-            return ERR_JUMP, p
+            return dl, ERR_JUMP, p
+    return dl, OK, -1
+
+
+def _gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, alpha, dt, has_friction, track,
+                 jump_frac, energy):
+    """gather() then kick() chunk by chunk in one parallel region (same arithmetic as the two calls)."""
+    n = F.shape[0]
+    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
+    cdl = np.zeros(n_chunks)
+    ccode = np.zeros(n_chunks, np.int64)
+    cidx = np.full(n_chunks, -1, np.int64)
+    for c in prange(n_chunks):
+        p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
+        _gather_range(p0, p1, csr_start, csr_ent, inc, fpair, tcp, r, F, tq)
+        cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction,
+                                                track, jump_frac)
+    for c in range(n_chunks):
+        if ccode[c] != OK:
+            return ccode[c], cidx[c]
+    dl = 0.0
+    for c in range(n_chunks):
+        dl += cdl[c]
     energy[E_LOCAL] += dl
     return OK, -1
+
+
+drift, drift_serial = twins(_drift)
+gather, gather_serial = twins(_gather)
+kick, kick_serial = twins(_kick)
+gather_kick, gather_kick_serial = twins(_gather_kick)
 
 
 @njit(cache=True)
 def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
               pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
               old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
-              law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out):
+              law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, parallel):
     """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds].
+    parallel: use the parallel builds of the kernels (else the serial ones; same results).
     On a nonzero code the state is partly advanced and must be discarded by the caller."""
     kn = law[L_KN]
     M_old = np.empty((2, 2))  # one tiny allocation per block, not per step
@@ -286,7 +246,10 @@ def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        m2 = drift_max_disp(s, img, v, Hm, dt, s_ref, img_ref)
+        if parallel:
+            m2 = drift(s, img, v, Hm, dt, s_ref, img_ref)
+        else:
+            m2 = drift_serial(s, img, v, Hm, dt, s_ref, img_ref)
         if rebuild_due(m2, Hm, H_ref, skin, r_max):
             if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
                        s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
@@ -294,9 +257,14 @@ def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 return
             out[3] += 1
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
-        bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
-                          delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                          overlap_frac, has_friction, True, track, M, energy)
+        if parallel:
+            bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
+                              delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
+                              overlap_frac, has_friction, True, track, M, energy)
+        else:
+            bad = pair_forces_serial(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
+                                     delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
+                                     overlap_frac, has_friction, True, track, M, energy)
         if bad >= 0:
             out[0] = ERR_OVERLAP
             out[2] = bad
@@ -307,8 +275,12 @@ def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 for b in range(2):
                     wk += Hdot[a, b] * (M_old[a, b] + M[a, b])
             energy[E_WORK] -= 0.5 * dt * wk
-        code, p = gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA], dt,
-                              has_friction, track, jump_frac, energy)
+        if parallel:
+            code, p = gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA],
+                                  dt, has_friction, track, jump_frac, energy)
+        else:
+            code, p = gather_kick_serial(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I,
+                                         law[L_ALPHA], dt, has_friction, track, jump_frac, energy)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -163,8 +163,14 @@ def update(nl, s, img, radii, H):
 def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
     """True when the accumulated fluctuation + affine displacement since the last rebuild could
     close the skin (see module docstring). s, img (N, 2); H, H_ref (2, 2)."""
+    return rebuild_due(max_displacement2(0, s.shape[0], s, img, H, s_ref, img_ref), H, H_ref, skin, r_max)
+
+
+@njit(cache=True)
+def max_displacement2(p0, p1, s, img, H, s_ref, img_ref):
+    """Largest squared Cartesian displacement (m^2, current cell H) of particles p0..p1-1 since the rebuild."""
     m2 = 0.0
-    for p in range(s.shape[0]):
+    for p in range(p0, p1):
         dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
         dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
         ux = H[0, 0] * dx + H[0, 1] * dy
@@ -172,7 +178,7 @@ def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
         u2 = ux * ux + uy * uy
         if u2 > m2:
             m2 = u2
-    return rebuild_due(m2, H, H_ref, skin, r_max)
+    return m2
 
 
 @njit(cache=True)

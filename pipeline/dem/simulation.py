@@ -1,6 +1,9 @@
 """Python-facing DEM simulation of discs in a deforming periodic cell (arrays in, arrays out)."""
+import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import integrate as _int
@@ -71,6 +74,26 @@ _JUMP_FRACTION = 0.5     # a disc moving more than this fraction of its radius i
 _ENERGY_TOLERANCE = 0.1  # energy created in one block, as a fraction of the energy scale = instability
 
 
+_MIN_PARTICLES_PER_THREAD = 4096
+
+
+@contextmanager
+def _numba_threads(n):
+    """numba's thread count set to n for the duration (restored after)."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def default_threads():
+    """Numba threads a new Simulation uses: $DEM_THREADS, else 1 (the pipeline's stages run side by side;
+    set Simulation.threads or DEM_THREADS to use more). Results do not depend on it (fixed chunks)."""
+    return max(1, min(int(os.environ.get("DEM_THREADS", "1")), numba.config.NUMBA_NUM_THREADS))
+
+
 class Simulation:
     """Discs in a periodic cell with linear spring contacts; leapfrog time integration (integrate.py)."""
 
@@ -129,6 +152,7 @@ class Simulation:
         self.d50 = 2.0 * float(np.median(self._r))
         self.skin = 0.1 * self.d50 if skin is None else float(skin)
         self.converged = False
+        self.threads = default_threads()
         if hist is not None:
             hist = self._sorted_history(*hist)
         self._nl = allocate(self._s, self._img, self._r, self._H, self.skin, history=hist)
@@ -160,6 +184,10 @@ class Simulation:
 
     def _static_forces(self):
         """Forces of the current configuration with the stored springs (no increments, no dashpots)."""
+        with _numba_threads(self._threads_used()):
+            return self._static_forces_now()
+
+    def _static_forces_now(self):
         nl = self._nl
         M = np.zeros((2, 2))
         la = self._law_arr
@@ -253,6 +281,21 @@ class Simulation:
         if self.track_energy and self._residual_ref is None:
             self._check_energy(None)
         backup = self._snapshot()
+        with _numba_threads(self._threads_used()):
+            backup = self._run_block(n, ctrl, backup)
+        self.step += n
+        if self.track_energy:
+            self._check_energy(backup)
+
+    def _threads_used(self):
+        """Numba threads for the next block: self.threads, but 1 below _MIN_PARTICLES_PER_THREAD discs per
+        thread, where a parallel region (microseconds; far more on a busy machine) costs more than it saves.
+        Results do not depend on it."""
+        t = min(int(self.threads), numba.config.NUMBA_NUM_THREADS, self.n_particles // _MIN_PARTICLES_PER_THREAD)
+        return max(1, t)
+
+    def _run_block(self, n, ctrl, backup):
+        """One engine call (retried with a bigger list on overflow); returns the backup of the block start."""
         while True:
             out = self._out
             out[:] = 0
@@ -261,10 +304,11 @@ class Simulation:
             _int.run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
                            self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(), self._fpair, self._tcp,
                            self._delta, self._fn, self._inc, self._cdamp, la, ctrl, bool(la[2] > 0), self.track_energy,
-                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out)
+                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out,
+                           self._threads_used() > 1)
             code = int(out[0])
             if code == OK:
-                break
+                return backup
             at = self.step + int(out[1]) + 1
             idx = int(out[2])
             self._restore(backup)
@@ -276,9 +320,6 @@ class Simulation:
                 backup = self._snapshot()
                 continue
             raise self._instability(code, at, idx, nl)
-        self.step += n
-        if self.track_energy:
-            self._check_energy(backup)
 
     def _energy_residual(self):
         """(W - E_elastic - E_kinetic - D, energy scale) in J for the current state."""

@@ -6,6 +6,7 @@ import pytest
 
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem import simulation
 from pipeline.dem.contact import PAIR_CHUNK
 from pipeline.dem.integrate import PARTICLE_CHUNK
 
@@ -21,17 +22,15 @@ def _run(threads):
                      velocities=rng.normal(0, 0.5, (len(r), 2)))
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e6, 0.0),
                           servo_gain=1e-2, max_strain_rate=50.0)
-    old = numba.get_num_threads()
-    numba.set_num_threads(threads)
-    try:
-        sim.run(400, control, record_every=150)
-    finally:
-        numba.set_num_threads(old)
+    sim.threads = threads  # the engine sets numba's thread count for each block
+    assert sim._threads_used() == threads
+    sim.run(400, control, record_every=150)
     return sim
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
-def test_one_and_two_threads_bit_identical():
+def test_one_and_two_threads_bit_identical(monkeypatch):
+    monkeypatch.setattr(simulation, "_MIN_PARTICLES_PER_THREAD", 1)  # really use 2 threads on this small scene
     a, b = _run(1), _run(2)
     assert a._nl.meta[2] > 1  # the list was rebuilt during the run
     sa, sb = a.state(), b.state()

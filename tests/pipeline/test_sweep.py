@@ -55,13 +55,13 @@ def dask_cluster(tmp: Path, n_workers: int = 2):
     logs.mkdir(parents=True, exist_ok=True)
     procs = {}
     sched = subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                              "--no-dashboard"], cwd=tmp, env=ENV, stdout=open(logs / "scheduler.log", "w"),
+                              "--no-dashboard", "--idle-timeout", "900"], cwd=tmp, env=ENV, stdout=open(logs / "scheduler.log", "w"),
                              stderr=subprocess.STDOUT)
     try:
         for k in range(n_workers):
             procs[f"w{k}"] = subprocess.Popen(
                 [sys.executable, "-m", "dask", "worker", addr, "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
-                 "--no-nanny", "--host", "127.0.0.1", "--name", f"w{k}"],
+                 "--no-nanny", "--host", "127.0.0.1", "--name", f"w{k}", "--death-timeout", "60"],  # orphans exit
                 cwd=tmp, env=ENV, stdout=open(logs / f"w{k}.log", "w"), stderr=subprocess.STDOUT)
         with Client(addr, timeout=60) as c:
             c.wait_for_workers(n_workers, timeout=90)
@@ -138,13 +138,20 @@ def test_plan_shares_what_the_keys_allow(sweep_file):
     sep = sweep._kv_separator()
     assert names[0] == f"tsweep__contact.friction{sep}0.3__slip.beta_deg{sep}40.0"
     leaders = {v.name: v.leader for v in s.variants}
-    assert leaders[names[0]] is None and leaders[names[2]] is None
+    assert leaders[names[0]] is None
     assert leaders[names[1]] == names[0] and leaders[names[3]] == names[2]
     assert s.variants[1].shares == ["packing", "consolidation", "biaxial", "voidcells"]
-    # The shipped friction sweep: friction lives in `contact`, which every simulation stage's key
-    # reads (packing too, although it compacts frictionlessly), and seeds differ: nothing shared.
+    # another friction still shares the (frictionless) packing
+    assert leaders[names[2]] == names[0] and s.variants[2].shares == ["packing"]
+    # The shipped friction sweep: packing compacts frictionlessly and its key leaves contact.friction
+    # out, so the variants of one seed share their packing and nothing after it.
     smoke = sweep.load_sweep(REPO / "configs" / "sweeps" / "smoke-friction.yaml")
-    assert len(smoke.variants) >= 6 and all(v.leader is None for v in smoke.variants)
+    assert len(smoke.variants) >= 6
+    for v in smoke.variants:
+        if v.leader is not None:
+            leader = next(u for u in smoke.variants if u.name == v.leader)
+            assert v.shares == ["packing"] and leader.config.scene.seed == v.config.scene.seed
+    assert sum(v.leader is None for v in smoke.variants) == len({v.config.scene.seed for v in smoke.variants})
     assert {v.config.contact.friction for v in smoke.variants} == {0.3, 0.5, 0.7}
     paper = sweep.load_sweep(REPO / "configs" / "sweeps" / "paper-friction.yaml")
     assert len(paper.variants) == 9 and paper.variants[0].config.scene.particles == 4000

@@ -1,0 +1,57 @@
+"""The bench command's scene helpers: periodic tiling of a state and the Morton renumbering."""
+import argparse
+
+import numpy as np
+
+from pipeline.bench import add_arguments
+from pipeline.bench.run import permute_scene, tile_state
+from pipeline.bench.scene import hex_scene
+from pipeline.dem import ContactLaw, Simulation
+from pipeline.dem.space import spatial_order
+
+LAW = ContactLaw(kn=2.5e8, kt=6.25e7, friction=0.5, normal_damping=0.1)
+KW = dict(density=2000.0, thickness=1.0, law=LAW, dt=1e-6)
+
+
+def _state():
+    pos, r, H = hex_scene(12, n_rows=12, seed=2)
+    sim = Simulation(pos, r, H, **KW)
+    rng = np.random.default_rng(1)
+    st = sim.state()
+    st["contact_spring"] = rng.normal(0, 5.0, st["contact_spring"].shape)
+    c = dict(i=st["contact_i"], j=st["contact_j"], shift=st["contact_shift"], spring=st["contact_spring"])
+    return Simulation(pos, r, H, contacts=c, **KW).state()
+
+
+def test_tiling_keeps_the_medium():
+    st = _state()
+    sc = tile_state(st, 2, 3)
+    big = Simulation(sc["positions"], sc["radii"], sc["cell"], velocities=sc["velocities"], spins=sc["spins"],
+                     contacts=sc["contacts"], **KW)
+    small = Simulation.from_state(st, **KW)
+    mb, ms = big.measure(), small.measure()
+    assert mb["n_contacts"] == 6 * ms["n_contacts"]
+    np.testing.assert_allclose(mb["stress"], ms["stress"], rtol=1e-9, atol=1e-6 * abs(ms["stress"]).max())
+    # every tiled spring found its pair: the tangential energy is 6 x the original
+    assert mb["elastic_tangential"] > 0
+    np.testing.assert_allclose(mb["elastic_tangential"], 6 * ms["elastic_tangential"], rtol=1e-9)
+
+
+def test_morton_renumbering_is_a_permutation_and_keeps_the_physics():
+    st = _state()
+    sc = tile_state(st, 2, 2)
+    order = spatial_order(sc["positions"], sc["cell"])
+    assert np.array_equal(np.sort(order), np.arange(len(order)))
+    ps = permute_scene(sc, order)
+    a = Simulation(sc["positions"], sc["radii"], sc["cell"], contacts=sc["contacts"], **KW).measure()
+    b = Simulation(ps["positions"], ps["radii"], ps["cell"], contacts=ps["contacts"], **KW).measure()
+    assert a["n_contacts"] == b["n_contacts"]
+    np.testing.assert_allclose(a["stress"], b["stress"], rtol=1e-9)
+    np.testing.assert_allclose(a["elastic_tangential"], b["elastic_tangential"], rtol=1e-9)
+
+
+def test_arguments():
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    a = p.parse_args(["--particles", "16000", "--steps", "10", "--threads", "2", "--json", "--vs-lammps"])
+    assert (a.particles, a.steps, a.threads, a.json, a.vs_lammps) == (16000, 10, 2, True, True)
