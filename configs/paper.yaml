@@ -27,14 +27,14 @@ packing:
   initial_solid_fraction: 0.45  # open: a random gas well below jamming, placed without overlap
   pressure: 2.5e5               # open: a twelfth of the confining stress: jammed, small overlaps
   local_damping: 0.7            # open: PFC's default for fast quasi-static compaction
-  servo_gain: 2.0e-2
-  max_strain_rate: 20.0
+  servo_gain: 5.0e-2
+  max_strain_rate: 50.0         # open: fast compaction of the gas: 34 000 steps (12 s) at 4000 discs
   stress_tolerance: 0.02
-  unbalanced_tolerance: 1.0e-3
+  unbalanced_tolerance: 1.0e-2  # open: jammed is enough here; consolidation equilibrates to 1e-4 (e0 0.1535 vs 0.1511 at 1e-3)
   max_steps: 400000
   check_every: 500
 consolidation:
-  confining_stress: 3.0e6       # open: with the friction below, gives e0 = 0.151 and mean overlap 1.02e-2 d50 (README scan)
+  confining_stress: 3.0e6       # open: with the friction below, gives e0 = 0.15 and mean overlap 1.02e-2 d50 (README scan)
   compaction_friction: 0.05     # open: near-frictionless compaction: dense, and e0 and overlap both on the paper's values
   local_damping: 0.7            # open: equilibrium quickly; switched off for loading
   servo_gain: 2.0e-2

@@ -74,10 +74,10 @@ class PackingConfig(Section):
     initial_solid_fraction: float = Field(0.45, gt=0.05, lt=0.8, description="solid fraction of the random gas [1]")
     pressure: float = Field(2.5e5, gt=0, description="frictionless compaction stress [Pa]")
     local_damping: float = Field(0.7, ge=0, lt=1.0, description="Cundall damping while compacting [1]")
-    servo_gain: float = Field(2e-2, gt=0, le=1.0, description="stress servo gain (see engine) [1]")
-    max_strain_rate: float = Field(20.0, gt=0, description="cap on the cell's compaction rate [1/s]")
+    servo_gain: float = Field(5e-2, gt=0, le=1.0, description="stress servo gain (see engine) [1]")
+    max_strain_rate: float = Field(50.0, gt=0, description="cap on the cell's compaction rate [1/s]")
     stress_tolerance: float = Field(0.02, gt=0, lt=1.0, description="|p - target| / target at equilibrium [1]")
-    unbalanced_tolerance: float = Field(1e-3, gt=0, lt=1.0, description="unbalanced force ratio at equilibrium [1]")
+    unbalanced_tolerance: float = Field(1e-2, gt=0, lt=1.0, description="unbalanced force ratio at equilibrium [1]")
     max_steps: int = Field(400_000, ge=100, description="give up after this many steps [1]")
     check_every: int = Field(500, ge=1, description="steps between equilibrium checks [1]")
 
@@ -275,14 +275,18 @@ def _apply_override(data: dict, parts: list[str], value: Any) -> None:
     node[parts[-1]] = value
 
 
-def _format_errors(exc: ValidationError, source: str) -> str:
-    lines = [f"invalid config {source}:"]
+def format_errors(exc: ValidationError, header: str,
+                  unknown_hint: str = "check the spelling; see the models in pipeline/config.py") -> str:
+    """One line per bad field: its dotted path, what is wrong and what was given."""
+    lines = [header]
     for err in exc.errors():
         loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
-            msg = "unknown field (check the spelling; see the models in pipeline/config.py)"
-        elif "input" in err and err["type"] not in ("missing",):
+            msg = f"unknown field ({unknown_hint})"
+        elif err["type"] == "too_short":
+            msg = "must not be empty"
+        elif "input" in err and err["type"] != "missing":
             msg = f"{msg} (got {err['input']!r})"
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
@@ -293,7 +297,7 @@ def build_config(data: dict[str, Any], source: str = "<dict>") -> PipelineConfig
     try:
         return PipelineConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(_format_errors(exc, source)) from None
+        raise ConfigError(format_errors(exc, f"invalid config {source}:")) from None
     except (ValueError, TypeError, OverflowError) as exc:  # raised outside a field, e.g. in a property
         raise ConfigError(f"invalid config {source}: {exc}") from None
 

@@ -97,7 +97,7 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pipeline.config import ConfigError, PipelineConfig, Section, load_config
+from pipeline.config import ConfigError, PipelineConfig, Section, format_errors, load_config
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _NAME_RE = r"^[A-Za-z0-9_.-]+$"
@@ -147,18 +147,8 @@ class Sweep:
 
 
 def _format_errors(exc: ValidationError, source: Path) -> str:
-    lines = [f"invalid sweep file {source}:"]
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        msg = err["msg"]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown field (allowed: name, base, fixed, grid, variants, retries, figure)"
-        elif err["type"] == "too_short":
-            msg = "must not be empty"
-        elif "input" in err and err["type"] != "missing":
-            msg = f"{msg} (got {err['input']!r})"
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
+    return format_errors(exc, f"invalid sweep file {source}:",
+                         "allowed: name, base, fixed, grid, variants, retries, figure")
 
 
 def _check_key(key: str, where: str) -> None:

@@ -213,7 +213,7 @@ def _metrics(cfg, ds, sched) -> dict:
     cs = eps >= cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
     p0 = cfg.consolidation.confining_stress
     late = eps > 1e-3
-    dil = -np.gradient(ds.volumetric_strain.values, eps) if eps.size > 2 else np.zeros(1)
+    dil = dilatancy_rate(eps, ds.volumetric_strain.values)
     out = {
         "peak_stress_ratio": float(q[i_peak]),
         "axial_strain_at_peak": float(eps[i_peak]),
@@ -231,6 +231,16 @@ def _metrics(cfg, ds, sched) -> dict:
     }
     if "boundary_work" in ds:
         out.update(energy_closure(ds))
+    return out
+
+
+def dilatancy_rate(eps: np.ndarray, eps_v: np.ndarray, window: float = 0.01) -> np.ndarray:
+    """-d eps_v / d eps22 by a least-squares slope over ``window`` of axial strain around each record
+    (a plain difference quotient of the fluctuating volume would report noise as dilatancy)."""
+    out = np.zeros_like(eps)
+    for k, e in enumerate(eps):
+        sel = np.abs(eps - e) <= window / 2
+        out[k] = -np.polyfit(eps[sel], eps_v[sel], 1)[0] if sel.sum() >= 3 else 0.0
     return out
 
 

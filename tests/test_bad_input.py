@@ -73,7 +73,7 @@ class TestConfigErrors:
 
     def test_missing_config_file(self, results):
         r = cli("all", "--config", "configs/nope.yaml", "--results", str(results))
-        assert r.returncode == 2 and "config file not found: configs/nope.yaml" in r.stderr
+        assert r.returncode == 2 and "config file not found:" in r.stderr and "configs/nope.yaml" in r.stderr
 
     def test_misspelt_stage_name(self, results):
         r = cli("run", "biaxal", "--config", "configs/smoke.yaml", "--results", str(results))

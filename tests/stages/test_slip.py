@@ -77,3 +77,14 @@ class TestReferenceAngles:
         assert a["friction_angle_peak_deg"] == pytest.approx(30.0, abs=1e-6)
         assert a["mohr_coulomb_angle_deg"] == pytest.approx(60.0, abs=1e-6)
         assert a["dilatancy_angle_peak_deg"] == pytest.approx(np.degrees(np.arcsin(0.25)), abs=1e-6)
+
+
+class TestDilatancyRate:
+    def test_windowed_slope_recovers_a_piecewise_linear_volume_change(self):
+        from stages.biaxial import dilatancy_rate
+        eps = np.linspace(0, 0.1, 401)
+        ev = np.where(eps < 0.02, 0.5 * eps, 0.01 - 0.4 * (eps - 0.02))  # contraction, then dilation at 0.4
+        rng = np.random.default_rng(0)
+        d = dilatancy_rate(eps, ev + 1e-6 * rng.standard_normal(eps.size))
+        assert d[eps > 0.04].max() == pytest.approx(0.4, abs=2e-3)
+        assert d[eps < 0.01] == pytest.approx(-0.5, abs=2e-3)
