@@ -34,8 +34,8 @@ packing:
   max_steps: 400000
   check_every: 500
 consolidation:
-  confining_stress: 3.0e6       # open: with the friction below, gives e0 = 0.15 and mean overlap 1.02e-2 d50 (README scan)
-  compaction_friction: 0.05     # open: near-frictionless compaction: dense, and e0 and overlap both on the paper's values
+  confining_stress: 3.0e6       # open: with the friction below, e0 = 0.154 and mean overlap 1.03e-2 d50 (study consolidation)
+  compaction_friction: 0.05     # open: near-frictionless compaction: e0 and overlap both within 0.004 and 2 % of the paper
   local_damping: 0.7            # open: equilibrium quickly; switched off for loading
   servo_gain: 2.0e-2
   max_strain_rate: 5.0
@@ -45,7 +45,7 @@ consolidation:
   max_steps: 600000
   check_every: 1000
 biaxial:
-  inertial_number: 2.0e-4       # open: quasi-static (I << 1e-3); see the rate study in README
+  inertial_number: 2.0e-4       # open: errors far below the seed spread and sigma11 held to 0.2 % (1.0 % at I = 1e-3); study accuracy
   final_axial_strain: 0.25      # open: well into the critical state
   servo_gain: 0.1               # open: sigma11 RMS deviation 0.24 % (0.02: 1.2 %; 0.05: 0.50 %), peak unchanged
   max_strain_rate_factor: 10.0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import math
+import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -33,6 +34,11 @@ INERTIAL_NUMBERS = (1e-2, 3e-3, 1e-3, 4e-4, 2e-4)
 DT_FACTORS = (0.5, 1.0, 1.5)
 EXTRA_RUNS = ((1e-4, 1.0),)
 SEEDS = (2, 3, 4)
+
+
+def _pool() -> ProcessPoolExecutor:
+    """Two worker processes, spawned: the engine's OpenMP runtime must not be forked."""
+    return ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
 
 
 def _variant(cfg: PipelineConfig, **sections) -> PipelineConfig:
@@ -86,7 +92,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     for seed in SEEDS:
         v = _variant(cfg, scene__seed=seed)
         seed_jobs.append((v.model_dump_json(), f"seed={seed}"))
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with _pool() as pool:
         seed_futs = [pool.submit(_seed_run, j) for j in seed_jobs]
         runs = list(pool.map(_biaxial_run, jobs))
         seed_runs = [f.result() for f in seed_futs]
@@ -251,7 +257,7 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                              "wall_time_s": 0.0})
             continue
         jobs.append((v.model_dump_json(), name, 300))
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with _pool() as pool:
         rows = rows_pre + list(pool.map(_stability_case, jobs))
     order = [n for n, _ in stability_cases(cfg)]
     table = pd.DataFrame(rows).set_index("case").loc[order].reset_index()
@@ -297,7 +303,7 @@ def consolidation_scan(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     """e0 and mean overlap after consolidation against confining stress and compaction friction."""
     jobs = [(_variant(cfg, consolidation__confining_stress=p, consolidation__compaction_friction=mu).model_dump_json(),
              inputs["packing"]) for p in CONFINING_STRESSES for mu in COMPACTION_FRICTIONS]
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with _pool() as pool:
         table = pd.DataFrame(list(pool.map(_consolidation_run, jobs)))
     table["e0_minus_paper"] = table.e0 - 0.15
     table["overlap_rel_to_paper"] = table.mean_overlap_over_d50 / 1.01e-2 - 1
