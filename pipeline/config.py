@@ -211,9 +211,11 @@ class PipelineConfig(Section):
 
 # ---------------------------------------------------------------------------- loading
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+def read_yaml_mapping(path: Path, what: str = "config file", example: str = "configs/paper.yaml",
+                      top: str = "sections") -> dict[str, Any]:
+    """A YAML file whose top level is a mapping; ConfigError for a missing file, bad syntax or another shape."""
     if not path.is_file():
-        raise ConfigError(f"config file not found: {path} (give an existing YAML file, e.g. configs/paper.yaml)")
+        raise ConfigError(f"{what} not found: {path} (give an existing YAML file, e.g. {example})")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
@@ -221,7 +223,7 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the top level must be a mapping of sections, got {type(data).__name__}")
+        raise ConfigError(f"{path}: the top level must be a mapping of {top}, got {type(data).__name__}")
     return data
 
 
@@ -236,7 +238,7 @@ def _resolve(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     path = path.resolve()
     if path in seen:
         raise ConfigError(f"config extends itself in a cycle: {' -> '.join(map(str, seen + (path,)))}")
-    data = _read_yaml(path)
+    data = read_yaml_mapping(path)
     parent = data.pop("extends", None)
     if seen:  # a parent's name is never inherited: each file names its own results folder
         data.pop("name", None)

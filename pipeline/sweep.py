@@ -97,7 +97,7 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from pipeline.config import ConfigError, PipelineConfig, Section, format_errors, load_config
+from pipeline.config import ConfigError, PipelineConfig, Section, format_errors, load_config, read_yaml_mapping
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 _NAME_RE = r"^[A-Za-z0-9_.-]+$"
@@ -245,14 +245,8 @@ def plan(variants: list[Variant], stages=None) -> None:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file and build every variant's config; ConfigError on any problem."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"sweep file not found: {path} (e.g. configs/sweeps/smoke-friction.yaml)")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"YAML syntax error in {path}: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: the top level must be a mapping (name, base, grid, variants, ...)")
+    data = read_yaml_mapping(path, "sweep file", "configs/sweeps/smoke-friction.yaml",
+                             "sweep fields (name, base, grid, variants, ...)")
     try:
         spec = SweepFile.model_validate(data)
     except ValidationError as exc:
