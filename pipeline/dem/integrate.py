@@ -141,32 +141,9 @@ def _gather_range(p0, p1, csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
         tq[p] = -r[p] * t
 
 
-def _kick(F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac, energy):
-    """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v) per component.
-    Returns (code, particle): ERR_NONFINITE or ERR_JUMP (|v| dt or |w| r dt > jump_frac r) or OK.
-    Parallel over fixed particle chunks; the local-damping energy is summed per chunk and the
-    chunk sums are added in chunk order (independent of the thread count)."""
-    n = F.shape[0]
-    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
-    cdl = np.zeros(n_chunks)
-    ccode = np.zeros(n_chunks, np.int64)
-    cidx = np.full(n_chunks, -1, np.int64)
-    for c in prange(n_chunks):
-        cdl[c], ccode[c], cidx[c] = _kick_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), F, tq, v, w,
-                                                inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac)
-    for c in range(n_chunks):
-        if ccode[c] != OK:
-            return ccode[c], cidx[c]
-    dl = 0.0
-    for c in range(n_chunks):
-        dl += cdl[c]
-    energy[E_LOCAL] += dl
-    return OK, -1
-
-
 @njit(cache=True)
 def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
-    """kick() for particles p0 <= p < p1: returns (local-damping energy, code, particle)."""
+    """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1: returns (local-damping energy, code, particle)."""
     dl = 0.0
     for p in range(p0, p1):
         for a in range(2):
@@ -222,7 +199,6 @@ def _gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv
 
 drift, drift_serial = twins(_drift)
 gather, gather_serial = twins(_gather)
-kick, kick_serial = twins(_kick)
 gather_kick, gather_kick_serial = twins(_gather_kick)
 
 
