@@ -114,6 +114,10 @@ class BiaxialConfig(Section):
                                       description="eps22 between the two snapshots of a pair [1]")
     critical_state_fraction: float = Field(
         0.6, gt=0, lt=1.0, description="critical state = mean over eps22 >= this fraction of final_axial_strain [1]")
+    energy_closure_tolerance: float = Field(
+        0.01, gt=0, le=1.0,
+        description="flag the run (metrics energy_balance_closed, log) when |W - dE - D| / W exceeds this at any "
+                    "record [1]; 1 % is the accuracy goal, the paper run closes to ~1e-4")
 
     @model_validator(mode="after")
     def _increments(self) -> "BiaxialConfig":

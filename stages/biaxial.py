@@ -106,7 +106,14 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
             last_saved = done
 
     ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
-    return StageOutput(ds, _metrics(cfg, ds, sched))
+    metrics = _metrics(cfg, ds, sched)
+    if metrics.get("energy_balance_closed") is False:
+        print(f"  [biaxial] WARNING: the energy balance stopped closing at eps22 = "
+              f"{metrics['energy_balance_broken_at_axial_strain']:.4g}: worst |W - dE - D| / W = "
+              f"{metrics['energy_closure_worst']:.3g} > biaxial.energy_closure_tolerance = "
+              f"{cfg.biaxial.energy_closure_tolerance:g} (lower integration.dt or biaxial.inertial_number)",
+              file=sys.stderr, flush=True)
+    return StageOutput(ds, metrics)
 
 
 def _record(sim, done: int) -> dict:
@@ -230,7 +237,7 @@ def _metrics(cfg, ds, sched) -> dict:
         "dt_over_dt_critical": cfg.dt_ratio,
     }
     if "boundary_work" in ds:
-        out.update(energy_closure(ds))
+        out.update(energy_closure(ds, cfg.biaxial.energy_closure_tolerance))
     return out
 
 
@@ -244,12 +251,26 @@ def dilatancy_rate(eps: np.ndarray, eps_v: np.ndarray, window: float = 0.01) -> 
     return out
 
 
-def energy_closure(ds: xr.Dataset) -> dict:
-    """|W - (dE_elastic + dE_kinetic + D)| / W over the stage, from the cumulative terms."""
-    d = lambda k: float(ds[k].values[-1] - ds[k].values[0]) if k in ds else 0.0  # noqa: E731
+def energy_closure(ds: xr.Dataset, tolerance: float = 0.01) -> dict:
+    """Energy balance W = dE_elastic + dE_kinetic + D over the stage, from the cumulative terms.
+
+    residual(t) = |W(t) - dE(t) - D(t)| / |W(t)|, all counted from the first record; reported at the end
+    (energy_closure_residual) and at worst over the records where |W(t)| >= 1 % of |W(end)| (earlier,
+    W ~ 0 makes the ratio meaningless). energy_balance_closed = worst <= tolerance;
+    energy_balance_broken_at_axial_strain = eps22 of the first record beyond it (None if closed)."""
+    def d(k):
+        return ds[k].values - ds[k].values[0] if k in ds else np.zeros(ds.sizes["record"])
     work = d("boundary_work")
     stored = d("elastic_normal") + d("elastic_tangential") + d("kinetic_energy") + d("rotational_kinetic_energy")
     dissipated = sum(d(k) for k in ENERGY_TERMS if "dissipation" in k)
-    residual = abs(work - stored - dissipated) / max(abs(work), 1e-300)
-    return {"energy_boundary_work_J": work, "energy_stored_change_J": stored, "energy_dissipated_J": dissipated,
-            "energy_closure_residual": residual}
+    res = np.abs(work - stored - dissipated)
+    scale = np.abs(work)
+    rel = res / np.maximum(scale, 1e-300)
+    judged = scale >= 0.01 * scale[-1]
+    worst = float(np.max(rel[judged])) if judged.any() else float(rel[-1])
+    broken = judged & (rel > tolerance)
+    return {"energy_boundary_work_J": float(work[-1]), "energy_stored_change_J": float(stored[-1]),
+            "energy_dissipated_J": float(dissipated[-1]), "energy_closure_residual": float(rel[-1]),
+            "energy_closure_worst": worst, "energy_balance_closed": bool(worst <= tolerance),
+            "energy_balance_broken_at_axial_strain": (float(ds.axial_strain.values[np.argmax(broken)])
+                                                      if broken.any() else None)}

@@ -40,6 +40,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--packing", default=None,
                         help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
     parser.add_argument("--no-sort", action="store_true", help="keep the particle order of the packing")
+    parser.add_argument("--specialisation", action="store_true",
+                        help="time scene-specialised against general kernels for frictionless, undamped and "
+                             "no-energy variants of the contact law (features.py)")
+    parser.add_argument("--repeats", type=int, default=3, help="with --specialisation: best of this many (3)")
 
 
 # ---------------------------------------------------------------------------------------------- scene
@@ -135,11 +139,21 @@ def engine_bytes(sim) -> int:
     return int(sum(a.nbytes for a in arrays))
 
 
+def loading_control(cfg):
+    """The biaxial stage's cell control: axis 2 at the paper's strain rate, sigma11 servo-held."""
+    from pipeline.dem import CellControl
+    from stages.biaxial import loading_schedule
+    rate = loading_schedule(cfg)["rate"]
+    return CellControl(mode=("stress", "strain"), strain_rate=(0.0, rate),
+                       target_stress=(cfg.consolidation.confining_stress, 0.0), servo_gain=cfg.biaxial.servo_gain,
+                       max_strain_rate=cfg.biaxial.max_strain_rate_factor * rate)
+
+
 def bench(args, log=lambda m: None) -> dict:
     import numba
 
     from pipeline.config import load_config
-    from pipeline.dem import CellControl, Simulation
+    from pipeline.dem import Simulation
     from stages.biaxial import loading_schedule
     from stages.common import contact_law, simulation_kwargs
 
@@ -151,10 +165,7 @@ def bench(args, log=lambda m: None) -> dict:
                      spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
     sim.threads = int(args.threads)
     sched = loading_schedule(cfg)
-    p0 = cfg.consolidation.confining_stress
-    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, sched["rate"]), target_stress=(p0, 0.0),
-                          servo_gain=cfg.biaxial.servo_gain,
-                          max_strain_rate=cfg.biaxial.max_strain_rate_factor * sched["rate"])
+    control = loading_control(cfg)
     t0 = time.perf_counter()
     if args.warmup > 0:
         sim.run(args.warmup, control, record_every=args.warmup)
@@ -188,14 +199,23 @@ def bench(args, log=lambda m: None) -> dict:
 
 def main(args) -> int:
     log = (lambda m: print(m, file=sys.stderr, flush=True))
+    if args.specialisation:
+        from pipeline.bench.features import bench_features as measure, print_table as report
+    else:
+        measure, report = bench, _print_result
     try:
-        res = bench(args, log=log)
+        res = measure(args, log=log)
     except (RuntimeError, FileNotFoundError, ValueError) as exc:
         print(f"bench: {exc}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(res))
-        return 0
+    else:
+        report(res)
+    return 0
+
+
+def _print_result(res: dict) -> None:
     print(f"scene: {res['particles']} discs ({res['scene']}), {res['pairs']} listed pairs, "
           f"{res['contacts']} contacts; axial rate {res['axial_strain_rate_per_s']:.3g} /s")
     print(f"ours:   {res['ms_per_step']:.4f} ms/step  {res['particle_steps_per_s']:.3g} particle-steps/s  "
@@ -207,4 +227,3 @@ def main(args) -> int:
         print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (1 process, {res['lammps_version']}), "
               f"neighbour builds {res['lammps_neighbour_builds']}")
         print(f"ratio ours/LAMMPS: {res['ratio']:.3f}")
-    return 0

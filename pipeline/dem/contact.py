@@ -13,7 +13,7 @@ For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = 
   (Coulomb cap on the *elastic* normal force) it is rescaled to the cap (sliding) and the tangential
   dashpot is off; otherwise f_t = spring - c_t dv_t (c_t = 2 beta_t sqrt(m_eff kt)).
 * force on j: f = Fn n + f_t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
-* pairs not in contact get spring = 0 and contribute nothing (they are skipped, not added as 0).
+* pairs not in contact get spring = 0 and force, torque = 0 (the per-particle gather adds them: exact zeros).
 
 Energy increments per step (track_energy; see integrate.py for the balance):
   friction: with a = rotated old spring, u = trial - a, cap c: (|trial| - c)(a . trial/|trial| + c) / (2 kt),
@@ -23,7 +23,6 @@ Energy increments per step (track_energy; see integrate.py for the balance):
 import numpy as np
 from numba import njit, prange
 
-from ._parallel import twins
 
 # indices of the energy counter array (J, cumulative)
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
@@ -35,6 +34,13 @@ N_PART = 7
 
 # kernel error codes
 OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
+
+# Compile-time features (kernels.py rebuilds the kernels with some of them False for a scene that does not
+# use them; numba freezes globals as constants, so those branches vanish from the machine code). True here:
+# the general build, where the run-time arguments (has_friction, beta_n, beta_t, track) decide.
+FRICTION = True  # tangential springs, tangential forces, torques
+DAMPING = True   # normal and tangential dashpots
+ENERGY = True    # energy counters
 
 
 def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -80,22 +86,25 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     M[0, 1] = tot[1]
     M[1, 0] = tot[2]
     M[1, 1] = tot[3]
-    if track:
+    if ENERGY and track:
         energy[E_FRICTION] += tot[4]
         energy[E_VISC_N] += tot[5]
         energy[E_VISC_T] += tot[6]
     return bad
 
 
-pair_forces, pair_forces_serial = twins(_pair_forces)
-
-
-@njit(cache=True, parallel=True)
-def pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
+def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
     """cdamp[k] = c_n = 2 beta_n sqrt(m_eff kn) of each listed pair (set after every rebuild and law change)."""
+    if not DAMPING:
+        return  # the undamped build never reads cdamp
     for k in prange(npair):
         meff = 1.0 / (inv_m[pi[k]] + inv_m[pj[k]])
         cdamp[k] = 2.0 * beta_n * np.sqrt(meff * kn)
+
+
+# general parallel builds for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
+pair_forces = njit(cache=True, parallel=True)(_pair_forces)
+pair_damping = njit(cache=True, parallel=True)(_pair_damping)
 
 
 @njit(cache=True)
@@ -126,6 +135,9 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         d2 = bx * bx + by * by
         if not d2 < rr * rr:
             inc[k] = 0
+            fpair[k, 0] = 0.0  # the gather adds every listed pair
+            fpair[k, 1] = 0.0
+            tcp[k] = 0.0
             if update:
                 spring[k, 0] = 0.0
                 spring[k, 1] = 0.0
@@ -145,17 +157,18 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         fty = 0.0
         if update:
             # relative velocity of the contact points, affine part Hdot d included
-            wr = w[i] * r[i] + w[j] * r[j]
+            # spins enter only the tangential velocity (their part of dv . n is 0): dropped without friction
+            wr = w[i] * r[i] + w[j] * r[j] if FRICTION and has_friction else 0.0
             dvx = v[j, 0] - v[i, 0] + g00 * dx + g01 * dy + wr * ny
             dvy = v[j, 1] - v[i, 1] + g10 * dx + g11 * dy - wr * nx
             vn = dvx * nx + dvy * ny
-            if beta_n > 0.0:
+            if DAMPING and beta_n > 0.0:
                 fnt = fel - cdamp[k] * vn
                 if fnt < 0.0:
                     fnt = 0.0
-                if track:
+                if ENERGY and track:
                     e_vn -= (fnt - fel) * vn * dt
-            if has_friction:
+            if FRICTION and has_friction:
                 ax = spring[k, 0]
                 ay = spring[k, 1]
                 a2 = ax * ax + ay * ay
@@ -180,7 +193,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
                 s2 = sx * sx + sy * sy
                 if s2 > cap * cap:
                     sm = np.sqrt(s2)
-                    if track:
+                    if ENERGY and track:
                         e_fr += (sm - cap) * ((ax * sx + ay * sy) / sm + cap) / (2.0 * kt)
                     sx *= cap / sm
                     sy *= cap / sm
@@ -189,16 +202,16 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
                 else:
                     ftx = sx
                     fty = sy
-                    if beta_t > 0.0:
+                    if DAMPING and beta_t > 0.0:
                         meff = 1.0 / (inv_m[i] + inv_m[j])
                         ct = 2.0 * beta_t * np.sqrt(meff * kt)
                         ftx -= ct * dtx
                         fty -= ct * dty
-                        if track:
+                        if ENERGY and track:
                             e_vt += ct * (dtx * dtx + dty * dty) * dt
                 spring[k, 0] = sx
                 spring[k, 1] = sy
-        elif has_friction:
+        elif FRICTION and has_friction:
             # static evaluation: stored spring, rotated, no increment
             ax = spring[k, 0]
             ay = spring[k, 1]
@@ -216,7 +229,8 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         fy = fnt * ny + fty
         fpair[k, 0] = fx
         fpair[k, 1] = fy
-        tcp[k] = nx * fty - ny * ftx
+        if FRICTION:
+            tcp[k] = nx * fty - ny * ftx
         delta[k] = ov
         fn[k] = fnt
         inc[k] = 1

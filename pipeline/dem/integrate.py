@@ -32,9 +32,8 @@ fluctuation velocities (translational + rotational) and D_local = -sum F_local .
 import numpy as np
 from numba import njit, prange
 
-from .contact import (E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, OK,
-                      pair_damping, pair_forces, pair_forces_serial)
-from ._parallel import twins
+from .contact import (DAMPING, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP,
+                      FRICTION, OK, pair_damping, pair_forces)
 from .neighbours import max_displacement2, rebuild, rebuild_due
 
 # indices into the float control array
@@ -110,35 +109,37 @@ def _drift_range(p0, p1, s, img, v, Hm, dt):
                 s[p, a] = x
 
 
-def _gather(csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
+def _gather(csr_start, csr_ent, fpair, tcp, r, F, tq):
     """Net contact force F (N, 2) and torque tq (N,) per particle: a gather over its pairs in key order.
-    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k).
+    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k); pairs
+    not in contact contribute their zero force (contact.pair_forces writes it).
     Parallel over particle chunks (each particle writes only its own entries: no races)."""
     n = F.shape[0]
     for c in prange((n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK):
-        _gather_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), csr_start, csr_ent, inc, fpair, tcp,
+        _gather_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), csr_start, csr_ent, fpair, tcp,
                       r, F, tq)
 
 
 @njit(cache=True)
-def _gather_range(p0, p1, csr_start, csr_ent, inc, fpair, tcp, r, F, tq):
+def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
     for p in range(p0, p1):
         fx = 0.0
         fy = 0.0
         t = 0.0
         for e in range(csr_start[p], csr_start[p + 1]):
-            k = csr_ent[e] >> 1
-            if inc[k]:
-                if csr_ent[e] & 1:
-                    fx += fpair[k, 0]
-                    fy += fpair[k, 1]
-                else:
-                    fx -= fpair[k, 0]
-                    fy -= fpair[k, 1]
+            # branch-free (the role is a coin flip for the branch predictor): open pairs hold exact zeros,
+            # and x + (-1.0 * f) == x - f exactly, so the sum is the same as with branches
+            ent = csr_ent[e]
+            k = ent >> 1
+            sign = np.float64(2 * (ent & 1) - 1)
+            fx += sign * fpair[k, 0]
+            fy += sign * fpair[k, 1]
+            if FRICTION:
                 t += tcp[k]
         F[p, 0] = fx
         F[p, 1] = fy
-        tq[p] = -r[p] * t
+        if FRICTION:
+            tq[p] = -r[p] * t
 
 
 @njit(cache=True)
@@ -150,21 +151,21 @@ def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, t
             f = F[p, a]
             vo = v[p, a]
             fl = 0.0
-            if alpha > 0.0:
+            if DAMPING and alpha > 0.0:
                 fl = -alpha * abs(f) * np.sign(vo)
             vn = vo + (f + fl) * inv_m[p] * dt
             v[p, a] = vn
-            if track and alpha > 0.0:
+            if ENERGY and DAMPING and track and alpha > 0.0:
                 dl -= fl * 0.5 * (vo + vn) * dt
-        if has_friction:
+        if FRICTION and has_friction:
             t = tq[p]
             wo = w[p]
             tl = 0.0
-            if alpha > 0.0:
+            if DAMPING and alpha > 0.0:
                 tl = -alpha * abs(t) * np.sign(wo)
             wn = wo + (t + tl) * inv_I[p] * dt
             w[p] = wn
-            if track and alpha > 0.0:
+            if ENERGY and DAMPING and track and alpha > 0.0:
                 dl -= tl * 0.5 * (wo + wn) * dt
         if not (np.isfinite(v[p, 0]) and np.isfinite(v[p, 1]) and np.isfinite(w[p])):
             return dl, ERR_NONFINITE, p
@@ -174,7 +175,7 @@ def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, t
     return dl, OK, -1
 
 
-def _gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, alpha, dt, has_friction, track,
+def _gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, alpha, dt, has_friction, track,
                  jump_frac, energy):
     """gather() then kick() chunk by chunk in one parallel region (same arithmetic as the two calls)."""
     n = F.shape[0]
@@ -184,32 +185,32 @@ def _gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv
     cidx = np.full(n_chunks, -1, np.int64)
     for c in prange(n_chunks):
         p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        _gather_range(p0, p1, csr_start, csr_ent, inc, fpair, tcp, r, F, tq)
+        _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq)
         cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction,
                                                 track, jump_frac)
     for c in range(n_chunks):
         if ccode[c] != OK:
             return ccode[c], cidx[c]
-    dl = 0.0
-    for c in range(n_chunks):
-        dl += cdl[c]
-    energy[E_LOCAL] += dl
+    if ENERGY and track:
+        dl = 0.0
+        for c in range(n_chunks):
+            dl += cdl[c]
+        energy[E_LOCAL] += dl
     return OK, -1
 
 
-drift, drift_serial = twins(_drift)
-gather, gather_serial = twins(_gather)
-gather_kick, gather_kick_serial = twins(_gather_kick)
+# general parallel build for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
+gather = njit(cache=True, parallel=True)(_gather)
 
 
-@njit(cache=True)
-def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
-              pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
-              old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
-              law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, parallel):
+def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
+               pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
+               old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
+               law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out):
     """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds].
-    parallel: use the parallel builds of the kernels (else the serial ones; same results).
-    On a nonzero code the state is partly advanced and must be discarded by the caller."""
+    Compiled by kernels.step_kernels(features): drift, pair_forces, gather_kick and pair_damping are that
+    build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
+    advanced and must be discarded by the caller."""
     kn = law[L_KN]
     M_old = np.empty((2, 2))  # one tiny allocation per block, not per step
     out[0] = OK
@@ -217,15 +218,13 @@ def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     for step in range(n_steps):
         out[1] = step
         cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot)
-        for a in range(2):
-            for b in range(2):
-                M_old[a, b] = M[a, b]
+        if ENERGY and track:
+            for a in range(2):
+                for b in range(2):
+                    M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        if parallel:
-            m2 = drift(s, img, v, Hm, dt, s_ref, img_ref)
-        else:
-            m2 = drift_serial(s, img, v, Hm, dt, s_ref, img_ref)
+        m2 = drift(s, img, v, Hm, dt, s_ref, img_ref)
         if rebuild_due(m2, Hm, H_ref, skin, r_max):
             if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
                        s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
@@ -233,30 +232,21 @@ def run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 return
             out[3] += 1
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
-        if parallel:
-            bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
-                              delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                              overlap_frac, has_friction, True, track, M, energy)
-        else:
-            bad = pair_forces_serial(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
-                                     delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                                     overlap_frac, has_friction, True, track, M, energy)
+        bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
+                          delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
+                          overlap_frac, has_friction, True, track, M, energy)
         if bad >= 0:
             out[0] = ERR_OVERLAP
             out[2] = bad
             return
-        if track:
+        if ENERGY and track:
             wk = 0.0
             for a in range(2):
                 for b in range(2):
                     wk += Hdot[a, b] * (M_old[a, b] + M[a, b])
             energy[E_WORK] -= 0.5 * dt * wk
-        if parallel:
-            code, p = gather_kick(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA],
-                                  dt, has_friction, track, jump_frac, energy)
-        else:
-            code, p = gather_kick_serial(csr_start, csr_ent, inc, fpair, tcp, r, F, tq, v, w, inv_m, inv_I,
-                                         law[L_ALPHA], dt, has_friction, track, jump_frac, energy)
+        code, p = gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA],
+                              dt, has_friction, track, jump_frac, energy)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -8,7 +8,8 @@ import numpy as np
 
 from . import integrate as _int
 from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
-                      E_VISC_T, E_WORK, N_ENERGY, OK, pair_damping, pair_forces)
+                      E_VISC_T, E_WORK, N_ENERGY, OK)
+from .kernels import Features, step_kernels
 from .measure import contact_stats, stress as _stress
 from .neighbours import allocate, grow
 from .space import to_cartesian, to_reduced, wrap
@@ -153,6 +154,8 @@ class Simulation:
         self.skin = 0.1 * self.d50 if skin is None else float(skin)
         self.converged = False
         self.threads = default_threads()
+        # compile the step loop for the features this scene uses (kernels.py); False: the general build
+        self.specialise = True
         if hist is not None:
             hist = self._sorted_history(*hist)
         self._nl = allocate(self._s, self._img, self._r, self._H, self.skin, history=hist)
@@ -191,13 +194,26 @@ class Simulation:
         nl = self._nl
         M = np.zeros((2, 2))
         la = self._law_arr
-        pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, la[0], la[3], self._cdamp)
-        pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
-                    self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
-                    self._cdamp,
-                    la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, M, self._energy)
-        _int.gather(nl.csr_start, nl.csr_ent, self._inc, self._fpair, self._tcp, self._r, self._F, self._tq)
+        k = self.kernels()
+        k.pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, la[0], la[3], self._cdamp)
+        k.pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
+                      self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
+                      self._cdamp,
+                      la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, M, self._energy)
+        k.gather(nl.csr_start, nl.csr_ent, self._fpair, self._tcp, self._r, self._F, self._tq)
         return M
+
+    def features(self):
+        """The kernels.Features of the next block: the scene's (or all, with specialise=False) and
+        parallel iff more than one thread is used."""
+        parallel = self._threads_used() > 1
+        if not self.specialise:
+            return Features.general(parallel=parallel)
+        return Features.of_scene(self._law, track_energy=self.track_energy, parallel=parallel)
+
+    def kernels(self):
+        """The kernels.Kernels build for features()."""
+        return step_kernels(self.features())
 
     # ------------------------------------------------------------------ properties
     @property
@@ -232,7 +248,7 @@ class Simulation:
         self._law = law
         self._law_arr = law.as_array()
         nl = self._nl
-        pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, law.kn, law.normal_damping, self._cdamp)
+        self.kernels().pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, law.kn, law.normal_damping, self._cdamp)
 
     @property
     def reference_cell(self):
@@ -301,11 +317,10 @@ class Simulation:
             out[:] = 0
             nl = self._nl
             la = self._law_arr
-            _int.run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
+            self.kernels().run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
                            self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(), self._fpair, self._tcp,
                            self._delta, self._fn, self._inc, self._cdamp, la, ctrl, bool(la[2] > 0), self.track_energy,
-                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out,
-                           self._threads_used() > 1)
+                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out)
             code = int(out[0])
             if code == OK:
                 return backup

@@ -44,3 +44,14 @@ def dense_packing(n=100, pressure=2.5e6, seed=0, friction=0.0, steps=40000, aspe
                                         and abs(m["stress"][1, 1] / pressure - 1) < 1e-3),
                   check_every=1000, max_steps=steps)
     return sim
+
+
+def assert_same_state(a, b):
+    """Two Simulations hold bit-identical states and measures (after a run with neighbour rebuilds)."""
+    assert a._nl.meta[2] > 1  # the list was rebuilt during the run
+    sa, sb = a.state(), b.state()
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+    ma, mb = a.measure(), b.measure()
+    for k in ma:
+        np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)

@@ -10,7 +10,7 @@ from pipeline.dem import simulation
 from pipeline.dem.contact import PAIR_CHUNK
 from pipeline.dem.integrate import PARTICLE_CHUNK
 
-from .helpers import KN, KT, RHO, THICK
+from .helpers import KN, KT, RHO, THICK, assert_same_state
 
 
 def _run(threads):
@@ -31,11 +31,4 @@ def _run(threads):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 def test_one_and_two_threads_bit_identical(monkeypatch):
     monkeypatch.setattr(simulation, "_MIN_PARTICLES_PER_THREAD", 1)  # really use 2 threads on this small scene
-    a, b = _run(1), _run(2)
-    assert a._nl.meta[2] > 1  # the list was rebuilt during the run
-    sa, sb = a.state(), b.state()
-    for k in sa:
-        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
-    ma, mb = a.measure(), b.measure()
-    for k in ma:
-        np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)
+    assert_same_state(_run(1), _run(2))

@@ -1,0 +1,112 @@
+"""Step kernels compiled for the features a scene uses (and for serial or parallel execution).
+
+The kernel sources in contact.py and integrate.py test three module flags, FRICTION, DAMPING and ENERGY,
+next to their run-time arguments (``if FRICTION and has_friction``). numba freezes globals as
+compile-time constants, so a build with a flag False has no code for that feature at all:
+
+* friction=False: no tangential springs, tangential forces, torques or spin updates;
+* damping=False: no normal/tangential dashpots, no Cundall local damping, no dashpot coefficients;
+* energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
+
+The general build (all flags True) is what contact.py and integrate.py compile at import; it runs any
+scene and lets the run-time arguments decide. For a scene both can run, a specialised build does the
+same arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the
+results are equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk
+under a name that carries the feature tag and a hash of the engine's sources (a change to any engine file
+gives new cache entries, so a stale inlined callee can never be loaded).
+
+``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
+plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
+workqueue on a busy machine). Both do the same arithmetic in the same order (fixed chunks, chunk sums
+combined in chunk order), so results are bit-identical for any thread count.
+"""
+from __future__ import annotations
+
+import hashlib
+import pathlib
+import types
+from dataclasses import dataclass
+from functools import lru_cache
+
+from numba import njit
+
+from . import contact, integrate
+
+
+@dataclass(frozen=True)
+class Features:
+    """What a step-loop build contains (compile-time). All True = the general build."""
+    friction: bool = True  # tangential springs and spins
+    damping: bool = True   # dashpots and local damping
+    energy: bool = True    # energy bookkeeping
+    parallel: bool = False  # numba parallel=True for the prange loops
+
+    @classmethod
+    def of_scene(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
+        """The smallest build that runs ``law`` (a ContactLaw) exactly."""
+        return cls(friction=law.friction > 0.0,
+                   damping=law.normal_damping > 0.0 or law.tangential_damping > 0.0 or law.local_damping > 0.0,
+                   energy=bool(track_energy), parallel=bool(parallel))
+
+    @classmethod
+    def general(cls, *, parallel: bool) -> "Features":
+        return cls(parallel=bool(parallel))
+
+    @property
+    def tag(self) -> str:
+        """e.g. 'F1D0E1P0' (friction, damping, energy, parallel)."""
+        return "F%dD%dE%dP%d" % (self.friction, self.damping, self.energy, self.parallel)
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """One build: run_block (integrate._run_block), pair_forces, gather, pair_damping."""
+    features: Features
+    run_block: object
+    pair_forces: object
+    gather: object
+    pair_damping: object
+
+
+def _engine_hash() -> str:
+    h = hashlib.sha256()
+    for f in sorted(pathlib.Path(__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:10]
+
+
+_ENGINE_HASH = _engine_hash()
+
+
+@lru_cache(maxsize=None)
+def step_kernels(features: Features) -> Kernels:
+    """The build for ``features`` (compiled lazily by numba on first call, cached on disk); one per process."""
+    return build(features)
+
+
+def build(features: Features, *, cache: bool = True) -> Kernels:
+    """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
+    flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy}
+    tag = f"{features.tag}_{_ENGINE_HASH}"
+    g_contact = {**vars(contact), **flags}
+    g_integrate = {**vars(integrate), **flags}
+
+    def jit(source, globals_, has_prange=False):
+        py = getattr(source, "py_func", source)
+        f = types.FunctionType(py.__code__, globals_, py.__name__, py.__defaults__, py.__closure__)
+        f.__qualname__ = f"{py.__qualname__}__{tag}"  # its own numba cache entry
+        f.__doc__ = py.__doc__
+        return njit(cache=cache, parallel=features.parallel and has_prange)(f)
+
+    # leaves first: a kernel's callees are looked up in its globals when numba compiles it
+    g_contact["_pair_range"] = jit(contact._pair_range, g_contact)
+    pair_forces = jit(contact._pair_forces, g_contact, True)
+    pair_damping = jit(contact._pair_damping, g_contact, True)
+    g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
+    g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
+    gather = jit(integrate._gather, g_integrate, True)
+    g_integrate.update(pair_forces=pair_forces, pair_damping=pair_damping, gather=gather,
+                       drift=jit(integrate._drift, g_integrate, True),
+                       gather_kick=jit(integrate._gather_kick, g_integrate, True))
+    run_block = jit(integrate._run_block, g_integrate)
+    return Kernels(features, run_block, pair_forces, gather, pair_damping)

@@ -1,0 +1,116 @@
+"""Kernel builds specialised to a scene (kernels.py) against the general build: same results on scenes
+both can run, and the specialised build really lacks the code of the features it leaves out."""
+import numpy as np
+import pytest
+
+from pipeline.bench.scene import hex_scene
+from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem.kernels import Features, build, step_kernels
+
+from .helpers import KN, KT, RHO, THICK, assert_same_state
+
+LOADING = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e6, 0.0),
+                      servo_gain=1e-2, max_strain_rate=50.0)
+
+
+def _scene(law, *, specialise, track_energy=True, steps=600):
+    pos, r, H = hex_scene(16, n_rows=16, seed=5)  # 256 discs, ~770 pairs
+    rng = np.random.default_rng(1)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=5e-5,
+                     velocities=rng.normal(0, 0.5, (len(r), 2)), track_energy=track_energy)
+    sim.specialise = specialise
+    if steps:
+        sim.run(steps, LOADING, record_every=200)
+    return sim
+
+
+FRICTIONLESS = ContactLaw(kn=KN, kt=KT, friction=0.0, normal_damping=0.1, local_damping=0.05)
+UNDAMPED = ContactLaw(kn=KN, kt=KT, friction=0.5)
+FULL = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.05, local_damping=0.05)
+
+
+class TestFeatures:
+    def test_of_scene_picks_what_the_law_uses(self):
+        f = Features.of_scene(FRICTIONLESS, track_energy=True, parallel=False)
+        assert (f.friction, f.damping, f.energy) == (False, True, True)
+        f = Features.of_scene(UNDAMPED, track_energy=False, parallel=True)
+        assert (f.friction, f.damping, f.energy, f.parallel) == (True, False, False, True)
+        assert Features.of_scene(FULL, track_energy=True, parallel=False) == Features.general(parallel=False)
+        assert Features.of_scene(ContactLaw(kn=KN, kt=0.0, friction=0.0), track_energy=False,
+                                 parallel=False).tag == "F0D0E0P0"
+
+    def test_simulation_uses_the_scene_build_unless_told_not_to(self):
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=UNDAMPED, dt=1e-6)
+        assert not sim.features().damping
+        sim.specialise = False
+        assert sim.features() == Features.general(parallel=False)
+
+    def test_builds_are_made_once(self):
+        f = Features(friction=False, damping=True, energy=True)
+        assert step_kernels(f) is step_kernels(Features(friction=False, damping=True, energy=True))
+
+
+class TestSpecialisedEqualsGeneral:
+    @pytest.mark.parametrize("law,track", [(FRICTIONLESS, True), (UNDAMPED, True), (FULL, False),
+                                           (ContactLaw(kn=KN, kt=0.0, friction=0.0), False)],
+                             ids=["frictionless", "undamped", "no-energy", "bare"])
+    def test_same_state_and_measures(self, law, track):
+        spec = _scene(law, specialise=True, track_energy=track)
+        gen = _scene(law, specialise=False, track_energy=track)
+        assert spec.features() != gen.features()
+        assert_same_state(spec, gen)
+
+    def test_frictionless_energy_balance_still_closes(self):
+        sim = _scene(FRICTIONLESS, specialise=True, steps=0)
+        res0, stored0 = sim._energy_residual()
+        sim.run(600, LOADING, record_every=200)
+        res, stored = sim._energy_residual()
+        m = sim.measure()
+        assert m["friction_dissipation"] == 0.0 and m["elastic_tangential"] == 0.0
+        assert m["viscous_dissipation_normal"] > 0.0 and m["local_damping_dissipation"] > 0.0
+        # W = dE + D over the run to 1 % of the energy exchanged (this scene starts violently: random
+        # velocities of 0.5 m/s; the leapfrog's O(dt^2) end terms are ~0.2 %); each dissipation is > 5 %
+        exchanged = abs(stored - stored0) + abs(m["boundary_work"])
+        assert abs(res - res0) < 1e-2 * exchanged, (res - res0, exchanged)
+        assert min(m["viscous_dissipation_normal"], m["local_damping_dissipation"]) > 0.05 * exchanged
+
+
+class TestCodeIsLeftOut:
+    """The left-out features have no code: their outputs are never written, and the machine code is smaller."""
+
+    def test_frictionless_build_never_writes_torques(self):
+        pos, r, H = hex_scene(8, n_rows=8)
+        for specialise, untouched in ((True, True), (False, False)):
+            sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FRICTIONLESS, dt=1e-6)
+            sim.specialise = specialise
+            sim._tcp[:] = 7.0  # sentinel: only a build with friction code stores n x f of a contact
+            sim.run(1, LOADING, record_every=1)  # open pairs get a zero torque term; touching ones n x f
+            touching = sim._inc[:sim._nl.n_pairs] == 1
+            assert touching.sum() > 50
+            assert np.all(sim._tcp[:sim._nl.n_pairs][touching] == 7.0) == untouched
+
+    def test_undamped_build_never_sets_dashpot_coefficients(self):
+        pos, r, H = hex_scene(8, n_rows=8)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=UNDAMPED, dt=1e-6)
+        sim._cdamp[:] = 7.0
+        sim.set_law(UNDAMPED)  # recomputes the coefficients with the scene's build
+        assert np.all(sim._cdamp == 7.0)
+        sim.specialise = False
+        sim.set_law(UNDAMPED)
+        assert np.all(sim._cdamp[:sim._nl.n_pairs] == 0.0)
+
+    # measured: friction -32 %, damping -2.6 %, energy -2.8 % of the pair loop's instructions
+    @pytest.mark.parametrize("off,most", [("friction", 0.8), ("damping", 0.99), ("energy", 0.99)])
+    def test_smaller_machine_code(self, off, most):
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
+        sizes = {}
+        for f in (Features(), Features(**{off: False})):
+            k = build(f, cache=False)  # cached code cannot be inspected
+            sim.kernels = lambda: k
+            sim._static_forces_now()  # compiles k.pair_forces on the scene's arguments
+            asm = k.pair_forces.inspect_asm()  # the pair loop with the contact law linked in
+            sizes[f.tag] = sum(len(a.splitlines()) for a in asm.values())
+        general, spec = sizes.values()
+        assert spec < most * general, sizes

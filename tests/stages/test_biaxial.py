@@ -1,0 +1,66 @@
+"""stages/biaxial.py: the energy-balance metrics and their "stopped closing" flag."""
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from stages.biaxial import ENERGY_TERMS, energy_closure
+
+GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "smoke" / "biaxial.nc"
+
+
+def _series(n=50, leak_from=None, leak=0.0):
+    """A balanced synthetic run: work splits into elastic, kinetic and each dissipation; from record
+    ``leak_from`` on, ``leak`` x W appears as extra kinetic energy (energy created)."""
+    eps = np.linspace(0.0, 0.1, n)
+    w = 1e3 * eps + 5.0 * eps ** 2
+    parts = {"elastic_normal": 0.2 * w + 3.0, "elastic_tangential": 0.1 * w, "kinetic_energy": 0.01 * w + 0.5,
+             "rotational_kinetic_energy": 0.005 * w, "friction_dissipation": 0.5 * w,
+             "viscous_dissipation_normal": 0.1 * w, "viscous_dissipation_tangential": 0.05 * w,
+             "local_damping_dissipation": 0.035 * w}
+    if leak_from is not None:
+        parts["kinetic_energy"] = parts["kinetic_energy"] + np.where(np.arange(n) >= leak_from, leak * w, 0.0)
+    v = {"axial_strain": ("record", eps), "boundary_work": ("record", w)}
+    v.update({k: ("record", x) for k, x in parts.items()})
+    assert set(ENERGY_TERMS) <= set(v)
+    return xr.Dataset(v)
+
+
+class TestEnergyClosure:
+    def test_balanced_run_closes(self):
+        m = energy_closure(_series(), 0.01)
+        assert m["energy_closure_residual"] < 1e-12 and m["energy_closure_worst"] < 1e-12
+        assert m["energy_balance_closed"] is True and m["energy_balance_broken_at_axial_strain"] is None
+        # the terms are counted from the first record (the offsets of stored energy cancel)
+        assert np.isclose(m["energy_stored_change_J"], 0.315 * m["energy_boundary_work_J"])
+        assert np.isclose(m["energy_dissipated_J"], 0.685 * m["energy_boundary_work_J"])
+
+    def test_flags_where_it_stops_closing(self):
+        ds = _series(leak_from=30, leak=-0.05)  # 5 % of W missing from record 30 on
+        m = energy_closure(ds, 0.01)
+        assert m["energy_balance_closed"] is False
+        assert m["energy_balance_broken_at_axial_strain"] == ds.axial_strain.values[30]
+        assert np.isclose(m["energy_closure_worst"], 0.05) and np.isclose(m["energy_closure_residual"], 0.05)
+        assert energy_closure(ds, 0.06)["energy_balance_closed"] is True  # the tolerance decides
+
+    def test_a_transient_break_is_still_flagged(self):
+        ds = _series()
+        ke = ds.kinetic_energy.values.copy()
+        ke[20] += 0.2 * ds.boundary_work.values[20]  # one bad record, balanced again at the end
+        ds["kinetic_energy"] = ("record", ke)
+        m = energy_closure(ds, 0.01)
+        assert m["energy_closure_residual"] < 1e-12
+        assert m["energy_balance_closed"] is False and np.isclose(m["energy_closure_worst"], 0.2)
+
+    def test_records_before_the_work_builds_up_are_not_judged(self):
+        ds = _series(n=1001)
+        ke = ds.kinetic_energy.values.copy()
+        ke[1:5] += 1e-3  # tiny absolute noise while W ~ 0: a huge ratio, but below 1 % of the final work
+        ds["kinetic_energy"] = ("record", ke)
+        assert energy_closure(ds, 0.01)["energy_balance_closed"] is True
+
+    def test_the_engine_closes_it_on_the_smoke_run(self):
+        with xr.open_dataset(GOLDEN) as ds:
+            m = energy_closure(ds.load(), 0.01)
+        assert m["energy_boundary_work_J"] > 0
+        assert m["energy_balance_closed"] is True and m["energy_closure_residual"] < 1e-2, m
