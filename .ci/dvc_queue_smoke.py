@@ -78,6 +78,7 @@ def main() -> int:
     ap.add_argument("--keep", default=None, help="work in this folder and keep it")
     args = ap.parse_args()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="dvc-queue-"))
+    work.mkdir(parents=True, exist_ok=True)
     clone = work / "repo"
     run(["git", "clone", "-q", str(REPO), str(clone)], cwd=work)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(clone / ".numba_cache"), PYTHONPATH=str(clone))
