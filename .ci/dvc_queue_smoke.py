@@ -7,7 +7,9 @@ of configs/sweeps/smoke-friction.yaml, with the smoke scene and the variant's va
 configs/paper.yaml by ``-S`` (dvc.yaml reads its params from there), runs the queue with
 ``dvc queue start -j JOBS``, waits for it, and compares every experiment's stage metrics with the same
 variant run by ``python -m pipeline sweep`` in the same clone. Exit 0 when all experiments succeeded and
-every metric is equal (bit for bit: the same engine inputs give the same floats), 1 otherwise.
+every metric but the wall time is equal (bit for bit: the same engine inputs give the same floats), 1
+otherwise. dvc exp show reads the metrics from each experiment's commit, which is why
+results/paper/*.metrics.json are tracked by git (.gitignore) rather than ignored with the artefacts.
 Takes minutes: each queued experiment runs in its own temporary copy, so numba compiles there afresh.
 """
 from __future__ import annotations
@@ -22,6 +24,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+TIMINGS = {"wall_time_s"}  # metrics that are measurements of the machine, not results
 
 
 def run(cmd, cwd, **kw):
@@ -122,7 +125,7 @@ def main() -> int:
         for stage in ("packing", "consolidation", "biaxial", "voidcells", "slip"):
             ours = json.loads((work / "sweep-results" / variant / f"{stage}.metrics.json").read_text())
             theirs = got[exp].get(stage, {})
-            diff = [k for k in ours if theirs.get(k) != ours[k]]
+            diff = [k for k in ours if theirs.get(k) != ours[k] and k not in TIMINGS]
             if diff:
                 print(f"FAIL {exp} ({variant}) {stage}: differs in {diff[:5]}")
                 bad += 1
