@@ -84,6 +84,8 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     clone = work / "repo"
     run(["git", "clone", "-q", str(REPO), str(clone)], cwd=work)
+    for key, value in (("user.name", "dvc-queue-check"), ("user.email", "dvc-queue-check@localhost")):
+        run(["git", "config", key, value], cwd=clone)  # dvc exp run commits each experiment
     env = dict(os.environ, NUMBA_CACHE_DIR=str(clone / ".numba_cache"), PYTHONPATH=str(clone))
     sys.path.insert(0, str(clone))
     from pipeline import sweep as sweep_mod

@@ -144,7 +144,8 @@ def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
 
 @njit(cache=True)
 def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
-    """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1: returns (local-damping energy, code, particle)."""
+    """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1;
+    returns (local-damping energy, code, particle)."""
     dl = 0.0
     for p in range(p0, p1):
         for a in range(2):
@@ -218,6 +219,10 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     for step in range(n_steps):
         out[1] = step
         cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot)
+        if not (np.isfinite(Hdot[0, 0]) and np.isfinite(Hdot[1, 1])):
+            # a non-finite stress (servo input) would spread to the cell and every position unnoticed
+            out[0] = ERR_NONFINITE
+            return
         if ENERGY and track:
             for a in range(2):
                 for b in range(2):

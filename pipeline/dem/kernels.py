@@ -96,7 +96,9 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
         f = types.FunctionType(py.__code__, globals_, py.__name__, py.__defaults__, py.__closure__)
         f.__qualname__ = f"{py.__qualname__}__{tag}"  # its own numba cache entry
         f.__doc__ = py.__doc__
-        return njit(cache=cache, parallel=features.parallel and has_prange)(f)
+        # error_model="numpy": a division by zero gives inf/nan (caught by the kick's non-finite check, with
+        # a message) instead of a ZeroDivisionError traceback, and no zero test before each division
+        return njit(cache=cache, parallel=features.parallel and has_prange, error_model="numpy")(f)
 
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
     g_contact["_pair_range"] = jit(contact._pair_range, g_contact)

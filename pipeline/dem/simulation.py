@@ -163,8 +163,22 @@ class Simulation:
         self._law = law
         self._law_arr = law.as_array()
         M_static = self._static_forces()
+        if not np.all(np.isfinite(M_static)):
+            raise ValueError(self._non_finite_input())
         self._M = M_static if M is None else np.array(M, np.float64).reshape(2, 2)
         self._residual_ref = None
+
+    def _non_finite_input(self):
+        """What makes the forces of the initial configuration non-finite (for the error message)."""
+        nl = self._nl
+        k = nl.n_pairs
+        bad = np.flatnonzero((self._inc[:k] > 0) & ~np.all(np.isfinite(self._fpair[:k]), axis=1))
+        if bad.size:
+            i, j = int(nl.i[bad[0]]), int(nl.j[bad[0]])
+            dist = self._r[i] + self._r[j] - self._delta[bad[0]]
+            return (f"discs {i} and {j} sit on the same spot (centre distance {dist:.3g} m): the contact normal "
+                    f"is undefined; move or remove one of them")
+        return "the initial forces are not finite: check positions, radii, velocities and contact springs for NaN/inf"
 
     @staticmethod
     def _sorted_history(ci, cj, T, sp):
@@ -375,6 +389,10 @@ class Simulation:
             msg = (f"step {step}: contact {idx} (discs {i}, {j}) overlap exceeded {_OVERLAP_FRACTION} x the "
                    f"smaller radius; {hint}")
             return InstabilityError(msg, step=step, cause="overlap", contact=idx, particle=i)
+        if code == ERR_NONFINITE and idx < 0:
+            msg = (f"step {step}: the cell rate is not finite (the stress driving the servo is NaN or infinite); "
+                   f"{hint}")
+            return InstabilityError(msg, step=step, cause="non-finite")
         cause = "non-finite" if code == ERR_NONFINITE else "jump"
         what = ("non-finite velocity or spin" if code == ERR_NONFINITE else
                 f"moved more than {_JUMP_FRACTION} x its radius in one step")

@@ -65,3 +65,24 @@ def test_slow_instability_caught_by_energy_balance(packing):
         sim.run(30000, CTRL, record_every=1000)
     assert ei.value.cause in ("energy", "overlap", "jump")
     assert "1.6 x the critical estimate" in str(ei.value)
+
+
+def test_coincident_discs_are_refused_with_their_numbers():
+    """Two discs on the same spot: |b| = 0 divides by zero in the contact law (numpy error model: nan, no
+    exception); the Simulation refuses the configuration and names the discs."""
+    pos = np.array([[0.01, 0.01], [0.01, 0.01], [0.03, 0.03]])
+    with pytest.raises(ValueError, match=r"discs 0 and 1 sit on the same spot"):
+        Simulation(pos, np.full(3, 0.5 * D50), np.diag([0.04, 0.04]), density=RHO, thickness=THICK,
+                   law=ContactLaw(KN, KT, 0.5, normal_damping=0.1), dt=1e-6)
+
+
+def test_non_finite_stress_stops_the_servo_before_it_spreads(packing):
+    sim = _agitated(packing, 1e-6)
+    sim._M[0, 0] = np.nan  # as if a force had gone non-finite
+    before = sim.state()
+    with pytest.raises(InstabilityError, match="cell rate is not finite") as exc:
+        sim.run(5, CTRL, record_every=5)
+    assert exc.value.cause == "non-finite"
+    after = sim.state()
+    for k in ("positions", "cell", "velocities"):
+        np.testing.assert_array_equal(after[k], before[k])  # rolled back, nothing NaN
