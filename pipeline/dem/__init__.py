@@ -2,7 +2,8 @@
 
 Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step.
 Modules: space (periodic cell), neighbours (Verlet cell list), contact (contact law kernel),
-integrate (step loop, cell control, energy bookkeeping), measure, stability.
+integrate (step loop, cell control, energy bookkeeping), kernels (the step loop compiled for the
+features a scene uses: friction, damping, energy bookkeeping; serial or parallel), measure, stability.
 Threads: Simulation.threads (default $DEM_THREADS or 1); results are bit-identical for any thread count.
 """
 import numba as _numba
