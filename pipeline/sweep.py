@@ -78,7 +78,6 @@ Speed-up measurement (wall time of the smoke sweep, 1 against 2 local workers)::
 """
 from __future__ import annotations
 
-import functools
 import hashlib
 import io
 import itertools
@@ -179,16 +178,6 @@ def _yaml_value(value: Any, key: str) -> str:
     return text
 
 
-@functools.cache
-def _kv_separator() -> str:
-    """'=' if PipelineConfig.name accepts it, else '-'."""
-    for meta in PipelineConfig.model_fields["name"].metadata:
-        pattern = getattr(meta, "pattern", None)
-        if pattern is not None:
-            return "=" if re.fullmatch(pattern, "a=b") else "-"
-    return "="
-
-
 def _name_part(value: Any) -> str:
     if isinstance(value, bool):
         text = "true" if value else "false"
@@ -206,10 +195,8 @@ def sanitise(text: str) -> str:
 
 
 def variant_name(sweep_name: str, values: dict[str, Any]) -> str:
-    sep = _kv_separator()
-    name = "__".join([sweep_name] + [f"{k}={_name_part(v)}" for k, v in values.items()])
-    name = sanitise(name)
-    return name if sep == "=" else name.replace("=", sep)
+    # '=' is allowed in config names (PipelineConfig.name's pattern), so the folder reads like the override
+    return sanitise("__".join([sweep_name] + [f"{k}={_name_part(v)}" for k, v in values.items()]))
 
 
 def stage_signatures(cfg: PipelineConfig, stages=None) -> dict[str, str]:

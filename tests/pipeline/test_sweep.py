@@ -135,8 +135,7 @@ def test_plan_shares_what_the_keys_allow(sweep_file):
     s = sweep.load_sweep(sweep_file)
     names = [v.name for v in s.variants]
     assert len(names) == 4 and len(set(names)) == 4
-    sep = sweep._kv_separator()
-    assert names[0] == f"tsweep__contact.friction{sep}0.3__slip.beta_deg{sep}40.0"
+    assert names[0] == "tsweep__contact.friction=0.3__slip.beta_deg=40.0"
     leaders = {v.name: v.leader for v in s.variants}
     assert leaders[names[0]] is None
     assert leaders[names[1]] == names[0] and leaders[names[3]] == names[2]
