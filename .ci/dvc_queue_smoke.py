@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -30,6 +31,13 @@ TIMINGS = {"wall_time_s"}  # metrics that are measurements of the machine, not r
 def run(cmd, cwd, **kw):
     print("$", " ".join(map(str, cmd)), flush=True)
     return subprocess.run(cmd, cwd=cwd, check=True, text=True, **kw)
+
+
+def same(a, b) -> bool:
+    """Equal metric values, NaN equal to NaN (JSON has no NaN literal, but pipeline metrics may carry one)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b
 
 
 def smoke_overrides(repo: Path) -> list[str]:
@@ -79,6 +87,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--keep", default=None, help="work in this folder and keep it")
+    ap.add_argument("--timeout", type=float, default=1800, help="give up on the queue after this many s (1800)")
     args = ap.parse_args()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="dvc-queue-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -103,12 +112,22 @@ def main() -> int:
             f"configs/paper.yaml:{k}={json.dumps(x)}" for k, x in v.values.items()]
         run(["dvc", "exp", "run", "--queue", "-n", exp] + [a for s in sets for a in ("-S", s)], cwd=clone, env=env)
     run(["dvc", "queue", "start", "-j", str(args.jobs)], cwd=clone, env=env)
+    deadline = time.time() + args.timeout
     while True:
-        st = subprocess.run(["dvc", "queue", "status"], cwd=clone, env=env, capture_output=True, text=True).stdout
+        q = subprocess.run(["dvc", "queue", "status"], cwd=clone, env=env, capture_output=True, text=True)
+        if q.returncode != 0:
+            print(f"FAIL: `dvc queue status` exited {q.returncode}:\n{q.stderr}")
+            return 1
+        st = q.stdout
         if not any(w in st for w in ("Queued", "Running")):
             break
+        if time.time() > deadline:
+            subprocess.run(["dvc", "queue", "kill", *names], cwd=clone, env=env)
+            print(f"FAIL: the queue did not finish within {args.timeout} s:\n{st}")
+            return 1
         time.sleep(5)
     t_dvc = time.time() - t0
+    subprocess.run(["dvc", "queue", "stop"], cwd=clone, env=env, capture_output=True)  # no idle workers left behind
     print(st, flush=True)
     show = json.loads(run(["dvc", "exp", "show", "--json"], cwd=clone, env=env, capture_output=True).stdout)
     got = experiment_metrics(show)
@@ -127,7 +146,7 @@ def main() -> int:
         for stage in ("packing", "consolidation", "biaxial", "voidcells", "slip"):
             ours = json.loads((work / "sweep-results" / variant / f"{stage}.metrics.json").read_text())
             theirs = got[exp].get(stage, {})
-            diff = [k for k in ours if theirs.get(k) != ours[k] and k not in TIMINGS]
+            diff = [k for k in ours if k not in TIMINGS and not same(theirs.get(k), ours[k])]
             if diff:
                 print(f"FAIL {exp} ({variant}) {stage}: differs in {diff[:5]}")
                 bad += 1

@@ -117,7 +117,8 @@ class BiaxialConfig(Section):
     energy_closure_tolerance: float = Field(
         0.01, gt=0, le=1.0,
         description="flag the run (metrics energy_balance_closed, log) when |W - dE - D| / W exceeds this at any "
-                    "record [1]; 1 % is the accuracy goal, the paper run closes to ~1e-4")
+                    "record where |W| >= 1 % of its final value [1]; 1 % is the accuracy goal, the paper run "
+                    "closes to ~1e-4")
 
     @model_validator(mode="after")
     def _increments(self) -> "BiaxialConfig":

@@ -266,8 +266,8 @@ def energy_closure(ds: xr.Dataset, tolerance: float = 0.01) -> dict:
     res = np.abs(work - stored - dissipated)
     scale = np.abs(work)
     rel = res / np.maximum(scale, 1e-300)
-    judged = scale >= 0.01 * scale[-1]
-    worst = float(np.max(rel[judged])) if judged.any() else float(rel[-1])
+    judged = scale >= 0.01 * scale[-1]  # the last record always is
+    worst = float(np.max(rel[judged]))
     broken = judged & (rel > tolerance)
     return {"energy_boundary_work_J": float(work[-1]), "energy_stored_change_J": float(stored[-1]),
             "energy_dissipated_J": float(dissipated[-1]), "energy_closure_residual": float(rel[-1]),

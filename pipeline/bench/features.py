@@ -1,8 +1,9 @@
 """``python -m pipeline bench --specialisation``: what the scene-specialised kernels save.
 
 On the bench scene (run.py: the consolidated packing under the biaxial stage's loading), each contact-law
-variant is timed with the build specialised to it (pipeline.dem.kernels: features it does not use compiled
-out) and with the general build (all features compiled in, switched off by run-time arguments), interleaved:
+variant is timed with the smallest build that runs it (pipeline.dem.kernels.Features.minimal: every
+feature it does not use compiled out; ``scene_build`` is the one a Simulation picks) and with the general
+build (all features compiled in, switched off by run-time arguments), interleaved:
 
 * pair kernel: one force evaluation (contact.pair_forces) on one frozen configuration, the same for every
   variant (the paper scene after ``--warmup`` steps), best of ``--repeats`` x 200 calls: the cleanest
@@ -46,26 +47,29 @@ def bench_features(args, log=lambda m: None) -> dict:
     control = loading_control(cfg)
     kw = simulation_kwargs(cfg)
 
-    def timed(law, track, specialise):
+    warmup = max(1, int(args.warmup))  # the first block compiles the build: never timed
+    parallel = int(args.threads) > 1
+
+    def timed(law, track, build):
         sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
                          spins=sc["spins"], contacts=sc["contacts"], **{**kw, "track_energy": track})
         sim.threads = int(args.threads)
-        sim.specialise = specialise
-        if args.warmup > 0:
-            sim.run(args.warmup, control, record_every=args.warmup)  # compiles the build on first use
+        sim.specialise = build
+        sim.run(warmup, control, record_every=warmup)
         t0 = time.perf_counter()
         sim.run(args.steps, control, record_every=args.steps)
-        return (time.perf_counter() - t0) / args.steps * 1e3, sim.features().tag
+        return (time.perf_counter() - t0) / args.steps * 1e3
 
     frozen = Simulation(sc["positions"], sc["radii"], sc["cell"], law=base, velocities=sc["velocities"],
                         spins=sc["spins"], contacts=sc["contacts"], **kw)
-    frozen.run(max(1, args.warmup), control, record_every=max(1, args.warmup))
+    frozen.run(warmup, control, record_every=warmup)
 
     # pair kernel: every (variant, build) once per round, one untimed round first
     cases = []
     for name, (change, track) in VARIANTS.items():
         law = dataclasses.replace(base, **change)
-        for features in (Features.of_scene(law, track_energy=track, parallel=False), Features.general(parallel=False)):
+        for features in (Features.minimal(law, track_energy=track, parallel=parallel),
+                         Features.general(parallel=parallel)):
             cases.append((name, law, track, step_kernels(features)))
     pair_best = {}
     for rnd in range(int(args.repeats) + 1):
@@ -77,13 +81,14 @@ def bench_features(args, log=lambda m: None) -> dict:
     rows = []
     for v, (name, (change, track)) in enumerate(VARIANTS.items()):
         law = dataclasses.replace(base, **change)
-        spec = Features.of_scene(law, track_energy=track, parallel=False)
-        row = dict(variant=name, build=spec.tag, pair_specialised_us=pair_best[2 * v],
-                   pair_general_us=pair_best[2 * v + 1])
+        spec = Features.minimal(law, track_energy=track, parallel=parallel)
+        row = dict(variant=name, build=spec.tag, scene_build=Features.of_scene(law, track_energy=track,
+                                                                              parallel=parallel).tag,
+                   pair_specialised_us=pair_best[2 * v], pair_general_us=pair_best[2 * v + 1])
         best = {True: float("inf"), False: float("inf")}
         for _ in range(int(args.repeats)):
-            for specialise in (True, False):
-                best[specialise] = min(best[specialise], timed(law, track, specialise)[0])
+            for specialised in (True, False):
+                best[specialised] = min(best[specialised], timed(law, track, spec if specialised else False))
         row.update(step_specialised_ms=best[True], step_general_ms=best[False])
         row["pair_saving"] = 1.0 - row["pair_specialised_us"] / row["pair_general_us"]
         row["step_saving"] = 1.0 - best[True] / best[False]
@@ -120,10 +125,11 @@ def _time_pair_kernel(sim, law, track, kernels, calls):
 def print_table(res: dict) -> None:
     print(f"scene: {res['particles']} discs ({res['scene']}), {res['listed_pairs']} listed pairs; "
           f"best of {res['repeats']}; threads {res['threads']}")
-    print("| contact law | build | pair kernel, specialised us | general us | saving | vs paper law "
+    print("| contact law | smallest build (scene's) | pair kernel, specialised us | general us | saving | vs paper law "
           f"| step ({res['steps']} steps), specialised ms | general ms | saving |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in res["variants"]:
-        print(f"| {r['variant']} | {r['build']} | {r['pair_specialised_us']:.1f} | {r['pair_general_us']:.1f} "
+        print(f"| {r['variant']} | {r['build']} ({r['scene_build']}) | {r['pair_specialised_us']:.1f} "
+              f"| {r['pair_general_us']:.1f} "
               f"| {100 * r['pair_saving']:.1f} % | {r['pair_cost_vs_paper_law']:.2f} | {r['step_specialised_ms']:.4f} "
               f"| {r['step_general_ms']:.4f} | {100 * r['step_saving']:.1f} % |")

@@ -103,8 +103,8 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
 
 
 # general parallel builds for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
-pair_forces = njit(cache=True, parallel=True)(_pair_forces)
-pair_damping = njit(cache=True, parallel=True)(_pair_damping)
+pair_forces = njit(cache=True, parallel=True, error_model="numpy")(_pair_forces)
+pair_damping = njit(cache=True, parallel=True, error_model="numpy")(_pair_damping)
 
 
 @njit(cache=True)

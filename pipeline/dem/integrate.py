@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP,
-                      FRICTION, OK, pair_damping, pair_forces)
+                      FRICTION, OK)
 from .neighbours import max_displacement2, rebuild, rebuild_due
 
 # indices into the float control array
@@ -201,7 +201,7 @@ def _gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, a
 
 
 # general parallel build for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
-gather = njit(cache=True, parallel=True)(_gather)
+gather = njit(cache=True, parallel=True, error_model="numpy")(_gather)
 
 
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
@@ -220,7 +220,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
         out[1] = step
         cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot)
         if not (np.isfinite(Hdot[0, 0]) and np.isfinite(Hdot[1, 1])):
-            # a non-finite stress (servo input) would spread to the cell and every position unnoticed
+            # a NaN stress (an infinite one is clipped) would spread to the cell and every position unnoticed
             out[0] = ERR_NONFINITE
             return
         if ENERGY and track:

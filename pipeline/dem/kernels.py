@@ -8,12 +8,19 @@ compile-time constants, so a build with a flag False has no code for that featur
 * damping=False: no normal/tangential dashpots, no Cundall local damping, no dashpot coefficients;
 * energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
 
-The general build (all flags True) is what contact.py and integrate.py compile at import; it runs any
-scene and lets the run-time arguments decide. For a scene both can run, a specialised build does the
-same arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the
-results are equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk
-under a name that carries the feature tag and a hash of the engine's sources (a change to any engine file
-gives new cache entries, so a stale inlined callee can never be loaded).
+The general build (all flags True) runs any scene and lets the run-time arguments decide; it is what
+Simulation.specialise = False uses (contact.py and integrate.py also compile their sources once as they
+are, flags True, for direct calls in tests). For a scene both can run, a specialised build does the same
+arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
+equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
+that carries the feature tag and a hash of the sources compiled into them (a change to any of those files
+gives new cache entries, so a stale inlined callee can never be loaded; old entries stay on disk).
+
+Which build a scene gets (Features.of_scene) follows measurement (``python -m pipeline bench
+--specialisation``, README): friction and damping are compiled out when the law does not use them, but
+the energy counters stay compiled in (skipped at run time when a run does not track energy), because the
+build without them measured 9-23 % slower in the pair loop although its code is smaller (not understood;
+SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest build regardless.
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
@@ -32,6 +39,11 @@ from numba import njit
 
 from . import contact, integrate
 
+#: compile the energy counters out of runs that do not track energy (off: that build measured slower)
+SPECIALISE_ENERGY = False
+#: the sources compiled into a build (their hash names its cache entries)
+_SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py")
+
 
 @dataclass(frozen=True)
 class Features:
@@ -42,11 +54,22 @@ class Features:
     parallel: bool = False  # numba parallel=True for the prange loops
 
     @classmethod
-    def of_scene(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
+    def minimal(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
         """The smallest build that runs ``law`` (a ContactLaw) exactly."""
         return cls(friction=law.friction > 0.0,
                    damping=law.normal_damping > 0.0 or law.tangential_damping > 0.0 or law.local_damping > 0.0,
                    energy=bool(track_energy), parallel=bool(parallel))
+
+    @classmethod
+    def of_scene(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
+        """The build a Simulation uses for ``law``: minimal(), energy counters kept unless SPECIALISE_ENERGY."""
+        f = cls.minimal(law, track_energy=track_energy, parallel=parallel)
+        return f if SPECIALISE_ENERGY else cls(f.friction, f.damping, True, f.parallel)
+
+    def can_run(self, law) -> bool:
+        """True if this build computes ``law`` exactly (it keeps every feature the law uses)."""
+        need = Features.minimal(law, track_energy=False, parallel=self.parallel)
+        return (self.friction or not need.friction) and (self.damping or not need.damping)
 
     @classmethod
     def general(cls, *, parallel: bool) -> "Features":
@@ -70,8 +93,8 @@ class Kernels:
 
 def _engine_hash() -> str:
     h = hashlib.sha256()
-    for f in sorted(pathlib.Path(__file__).parent.glob("*.py")):
-        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    for name in _SOURCES:
+        h.update(name.encode() + b"\0" + (pathlib.Path(__file__).parent / name).read_bytes())
     return h.hexdigest()[:10]
 
 
@@ -103,7 +126,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
     g_contact["_pair_range"] = jit(contact._pair_range, g_contact)
     pair_forces = jit(contact._pair_forces, g_contact, True)
-    pair_damping = jit(contact._pair_damping, g_contact, True)
+    pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
     g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
     g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
     gather = jit(integrate._gather, g_integrate, True)

@@ -1,4 +1,5 @@
 """Python-facing DEM simulation of discs in a deforming periodic cell (arrays in, arrays out)."""
+import dataclasses
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -154,7 +155,8 @@ class Simulation:
         self.skin = 0.1 * self.d50 if skin is None else float(skin)
         self.converged = False
         self.threads = default_threads()
-        # compile the step loop for the features this scene uses (kernels.py); False: the general build
+        # True: the step loop compiled for the features this scene uses (kernels.py); False: the general
+        # build; a kernels.Features: that build (it must be able to run the law; parallel is set per block)
         self.specialise = True
         if hist is not None:
             hist = self._sorted_history(*hist)
@@ -221,6 +223,11 @@ class Simulation:
         """The kernels.Features of the next block: the scene's (or all, with specialise=False) and
         parallel iff more than one thread is used."""
         parallel = self._threads_used() > 1
+        if isinstance(self.specialise, Features):
+            if not self.specialise.can_run(self._law):
+                raise ValueError(f"the {self.specialise.tag} build cannot run {self._law}: it lacks a feature the "
+                                 f"law uses (set Simulation.specialise = True to pick the scene's build)")
+            return dataclasses.replace(self.specialise, parallel=parallel)
         if not self.specialise:
             return Features.general(parallel=parallel)
         return Features.of_scene(self._law, track_energy=self.track_energy, parallel=parallel)
@@ -390,8 +397,8 @@ class Simulation:
                    f"smaller radius; {hint}")
             return InstabilityError(msg, step=step, cause="overlap", contact=idx, particle=i)
         if code == ERR_NONFINITE and idx < 0:
-            msg = (f"step {step}: the cell rate is not finite (the stress driving the servo is NaN or infinite); "
-                   f"{hint}")
+            msg = (f"step {step}: the servo's cell rate is NaN: the stress it reads (the contact moment) is NaN, "
+                   f"from a NaN force; check positions, velocities and contact springs for NaN")
             return InstabilityError(msg, step=step, cause="non-finite")
         cause = "non-finite" if code == ERR_NONFINITE else "jump"
         what = ("non-finite velocity or spin" if code == ERR_NONFINITE else

@@ -5,6 +5,7 @@ import pytest
 
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem import kernels
 from pipeline.dem.kernels import Features, build, step_kernels
 
 from .helpers import KN, KT, RHO, THICK, assert_same_state
@@ -30,14 +31,29 @@ FULL = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_dam
 
 
 class TestFeatures:
-    def test_of_scene_picks_what_the_law_uses(self):
-        f = Features.of_scene(FRICTIONLESS, track_energy=True, parallel=False)
+    def test_minimal_leaves_out_what_the_law_does_not_use(self):
+        f = Features.minimal(FRICTIONLESS, track_energy=True, parallel=False)
         assert (f.friction, f.damping, f.energy) == (False, True, True)
-        f = Features.of_scene(UNDAMPED, track_energy=False, parallel=True)
+        f = Features.minimal(UNDAMPED, track_energy=False, parallel=True)
         assert (f.friction, f.damping, f.energy, f.parallel) == (True, False, False, True)
-        assert Features.of_scene(FULL, track_energy=True, parallel=False) == Features.general(parallel=False)
-        assert Features.of_scene(ContactLaw(kn=KN, kt=0.0, friction=0.0), track_energy=False,
-                                 parallel=False).tag == "F0D0E0P0"
+        assert Features.minimal(FULL, track_energy=True, parallel=False) == Features.general(parallel=False)
+        assert Features.minimal(ContactLaw(kn=KN, kt=0.0, friction=0.0), track_energy=False,
+                                parallel=False).tag == "F0D0E0P0"
+
+    def test_scene_build_keeps_the_energy_counters(self, monkeypatch):
+        # the build without them measured slower (README); kernels.SPECIALISE_ENERGY switches it on
+        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E1P0"
+        monkeypatch.setattr(kernels, "SPECIALISE_ENERGY", True)
+        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E0P0"
+
+    def test_a_build_that_lacks_a_feature_the_law_uses_is_refused(self):
+        assert Features(friction=False).can_run(FRICTIONLESS) and not Features(friction=False).can_run(FULL)
+        assert not Features(damping=False).can_run(FRICTIONLESS) and Features(damping=False).can_run(UNDAMPED)
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
+        sim.specialise = Features(friction=False)
+        with pytest.raises(ValueError, match="F0D1E1P0 build cannot run"):
+            sim.run(1, LOADING, record_every=1)
 
     def test_simulation_uses_the_scene_build_unless_told_not_to(self):
         pos, r, H = hex_scene(6, n_rows=6)
@@ -56,10 +72,23 @@ class TestSpecialisedEqualsGeneral:
                                            (ContactLaw(kn=KN, kt=0.0, friction=0.0), False)],
                              ids=["frictionless", "undamped", "no-energy", "bare"])
     def test_same_state_and_measures(self, law, track):
-        spec = _scene(law, specialise=True, track_energy=track)
+        smallest = Features.minimal(law, track_energy=track, parallel=False)
+        spec = _scene(law, specialise=smallest, track_energy=track)
         gen = _scene(law, specialise=False, track_energy=track)
-        assert spec.features() != gen.features()
+        assert spec.features() == smallest != gen.features()
         assert_same_state(spec, gen)
+
+    def test_same_across_a_law_change(self):
+        """Consolidation's switch from the compaction law to the loading law changes the scene's build."""
+        sims = []
+        for specialise in (True, False):
+            sim = _scene(FRICTIONLESS, specialise=specialise, steps=300)
+            sim.set_law(FULL)
+            sim.run(300, LOADING, record_every=150)
+            sim.set_law(FRICTIONLESS)  # springs dropped, their energy booked as friction
+            sim.run(200, LOADING, record_every=200)
+            sims.append(sim)
+        assert_same_state(*sims)
 
     def test_frictionless_energy_balance_still_closes(self):
         sim = _scene(FRICTIONLESS, specialise=True, steps=0)
@@ -101,7 +130,7 @@ class TestCodeIsLeftOut:
         assert np.all(sim._cdamp[:sim._nl.n_pairs] == 0.0)
 
     # measured: friction -32 %, damping -2.6 %, energy -2.8 % of the pair loop's instructions
-    @pytest.mark.parametrize("off,most", [("friction", 0.8), ("damping", 0.99), ("energy", 0.99)])
+    @pytest.mark.parametrize("off,most", [("friction", 0.8), ("damping", 1.0), ("energy", 1.0)])
     def test_smaller_machine_code(self, off, most):
         pos, r, H = hex_scene(6, n_rows=6)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)

@@ -80,7 +80,7 @@ def test_non_finite_stress_stops_the_servo_before_it_spreads(packing):
     sim = _agitated(packing, 1e-6)
     sim._M[0, 0] = np.nan  # as if a force had gone non-finite
     before = sim.state()
-    with pytest.raises(InstabilityError, match="cell rate is not finite") as exc:
+    with pytest.raises(InstabilityError, match="cell rate is NaN") as exc:
         sim.run(5, CTRL, record_every=5)
     assert exc.value.cause == "non-finite"
     after = sim.state()

@@ -13,10 +13,10 @@ from pipeline.dem.integrate import PARTICLE_CHUNK
 from .helpers import KN, KT, RHO, THICK, assert_same_state
 
 
-def _run(threads):
+def _run(threads, friction=0.5):
     pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
     assert len(r) > PARTICLE_CHUNK and 3 * len(r) > 2 * PAIR_CHUNK
-    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, local_damping=0.05)
+    law = ContactLaw(kn=KN, kt=KT, friction=friction, normal_damping=0.1, local_damping=0.05)
     rng = np.random.default_rng(0)
     sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=5e-5,
                      velocities=rng.normal(0, 0.5, (len(r), 2)))
@@ -29,6 +29,10 @@ def _run(threads):
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
-def test_one_and_two_threads_bit_identical(monkeypatch):
+@pytest.mark.parametrize("friction", [0.5, 0.0], ids=["general build", "frictionless build"])
+def test_one_and_two_threads_bit_identical(monkeypatch, friction):
     monkeypatch.setattr(simulation, "_MIN_PARTICLES_PER_THREAD", 1)  # really use 2 threads on this small scene
-    assert_same_state(_run(1), _run(2))
+    one, two = _run(1, friction), _run(2, friction)
+    assert two.features().parallel and not one.features().parallel
+    assert one.features().friction == (friction > 0)
+    assert_same_state(one, two)

@@ -55,9 +55,12 @@ class TestEnergyClosure:
     def test_records_before_the_work_builds_up_are_not_judged(self):
         ds = _series(n=1001)
         ke = ds.kinetic_energy.values.copy()
-        ke[1:5] += 1e-3  # tiny absolute noise while W ~ 0: a huge ratio, but below 1 % of the final work
+        ke[1:5] += 1e-2  # absolute noise while W ~ 0.1 J: a ratio of 0.1, but W is below 1 % of its final value
         ds["kinetic_energy"] = ("record", ke)
-        assert energy_closure(ds, 0.01)["energy_balance_closed"] is True
+        m = energy_closure(ds, 0.01)
+        assert m["energy_balance_closed"] is True and m["energy_closure_worst"] < 1e-3
+        ds["kinetic_energy"] = ("record", np.where(np.arange(1001) == 20, ke + 5e-2, ke))  # W(20) = 2 J: judged, 2.5 %
+        assert energy_closure(ds, 0.01)["energy_balance_closed"] is False
 
     def test_the_engine_closes_it_on_the_smoke_run(self):
         with xr.open_dataset(GOLDEN) as ds:
