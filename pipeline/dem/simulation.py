@@ -349,7 +349,9 @@ class Simulation:
             idx = int(out[2])
             self._restore(backup)
             if code == ERR_OVERFLOW:
-                # results do not depend on when the list is rebuilt: redo the block with a bigger list
+                # redo the block with a bigger list: deterministic (the same overflow recurs at the same step),
+                # though not identical to a run that started with the bigger list (pair_forces sums over fixed
+                # chunks of the list, whose boundaries move with the list's composition)
                 self._nl = grow(self._nl, self._s, self._img, self._r, self._H)
                 self._alloc_pair_work()
                 self._static_forces()

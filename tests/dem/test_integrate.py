@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem.contact import PAIR_CHUNK
 
 from .helpers import KN, KT, RHO, THICK
 
@@ -116,7 +117,8 @@ def _assert_same_state(sa, sb):
 @pytest.mark.parametrize("skin2", [None, 0.05e-3])
 def test_exact_restart(packing, skin2):
     """run(a); state; from_state; run(b) == run(a + b) bit for bit, also with a different Verlet skin
-    (forces do not depend on when the list was rebuilt)."""
+    (per-pair forces do not depend on when the list was rebuilt; this scene's list is one pair chunk, so
+    the chunked sums do not either: with several chunks their boundaries move with the list's composition)."""
     law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.1)
     ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 3.0), target_stress=(2.5e6, 0.0))
     st0 = _with_velocities(packing, 0.05)
@@ -125,6 +127,7 @@ def test_exact_restart(packing, skin2):
     part = _sim(st0, law)
     part.run(1000, ctrl, record_every=500)
     cont = _sim(part.state(), law, skin=skin2)
+    assert cont._nl.capacity <= PAIR_CHUNK  # one chunk whatever the skin (see the docstring)
     rec_cont = cont.run(2000, ctrl, record_every=500)
     _assert_same_state(full.state(), cont.state())
     for k in rec_cont:
