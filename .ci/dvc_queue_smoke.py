@@ -72,10 +72,7 @@ def experiment_metrics(show: list) -> dict:
         metrics = data.get("metrics") or {}
         if name and metrics:
             found[name] = {Path(f).name.split(".")[0]: (m.get("data") or {}) for f, m in metrics.items()}
-        for key in ("experiments", "executor"):
-            if key in node:
-                walk(node[key])
-        for v in node.values():
+        for v in node.values():  # experiments sit under "experiments" / "revs" at some depth
             if isinstance(v, (list, dict)) and v is not data:
                 walk(v)
 

@@ -21,8 +21,7 @@ Energy increments per step (track_energy; see integrate.py for the balance):
   viscous normal: -(Fn - kn delta) (dv . n) dt; viscous tangential: c_t |dv_t|^2 dt.
 """
 import numpy as np
-from numba import njit, prange
-
+from numba import prange
 
 # indices of the energy counter array (J, cumulative)
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
@@ -35,9 +34,9 @@ N_PART = 7
 # kernel error codes
 OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 
-# Compile-time features (kernels.py rebuilds the kernels with some of them False for a scene that does not
-# use them; numba freezes globals as constants, so those branches vanish from the machine code). True here:
-# the general build, where the run-time arguments (has_friction, beta_n, beta_t, track) decide.
+# Compile-time features: kernels.py compiles these sources (they are plain functions here) with some of the
+# flags False for a scene that does not use them; numba freezes globals as constants, so those branches vanish
+# from the machine code. All True: the general build, where the run-time arguments decide.
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
@@ -102,12 +101,6 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
         cdamp[k] = 2.0 * beta_n * np.sqrt(meff * kn)
 
 
-# general parallel builds for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
-pair_forces = njit(cache=True, parallel=True, error_model="numpy")(_pair_forces)
-pair_damping = njit(cache=True, parallel=True, error_model="numpy")(_pair_damping)
-
-
-@njit(cache=True)
 def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's partial sums

@@ -36,6 +36,9 @@ from .contact import (DAMPING, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE,
                       FRICTION, OK)
 from .neighbours import max_displacement2, rebuild, rebuild_due
 
+# Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
+# parallel); the @njit ones carry no feature flags and are shared by every build.
+
 # indices into the float control array
 C_MODE0, C_MODE1, C_RATE0, C_RATE1, C_TARGET0, C_TARGET1, C_GAIN, C_MAXRATE, C_THICK = range(9)
 N_CTRL = 9
@@ -120,7 +123,6 @@ def _gather(csr_start, csr_ent, fpair, tcp, r, F, tq):
                       r, F, tq)
 
 
-@njit(cache=True)
 def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
     for p in range(p0, p1):
         fx = 0.0
@@ -142,7 +144,6 @@ def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
             tq[p] = -r[p] * t
 
 
-@njit(cache=True)
 def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
     """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1;
     returns (local-damping energy, code, particle)."""
@@ -198,10 +199,6 @@ def _gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, a
             dl += cdl[c]
         energy[E_LOCAL] += dl
     return OK, -1
-
-
-# general parallel build for direct calls (static force evaluation, tests); the step loop uses kernels.py's builds
-gather = njit(cache=True, parallel=True, error_model="numpy")(_gather)
 
 
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,

@@ -9,8 +9,7 @@ compile-time constants, so a build with a flag False has no code for that featur
 * energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
 
 The general build (all flags True) runs any scene and lets the run-time arguments decide; it is what
-Simulation.specialise = False uses (contact.py and integrate.py also compile their sources once as they
-are, flags True, for direct calls in tests). For a scene both can run, a specialised build does the same
+Simulation.specialise = False uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
 equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
 that carries the feature tag and a hash of the sources compiled into them (a change to any of those files

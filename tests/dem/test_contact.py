@@ -4,8 +4,8 @@ import pytest
 
 from pipeline.dem import CellControl, ContactLaw, Simulation
 from pipeline.dem import neighbours as nb
-from pipeline.dem.contact import E_FRICTION, N_ENERGY, pair_damping, pair_forces
-from pipeline.dem.integrate import gather
+from pipeline.dem.contact import E_FRICTION, N_ENERGY
+from pipeline.dem.kernels import Features, step_kernels
 from pipeline.dem.space import to_reduced
 
 from .helpers import KN, KT, RHO, THICK
@@ -13,6 +13,7 @@ from .helpers import KN, KT, RHO, THICK
 R = 1.5e-3
 L = 0.05
 FIXED = CellControl(("strain", "strain"))
+GENERAL = step_kernels(Features.general(parallel=True))  # the build that runs every law
 
 
 def _head_on(zeta, v0=0.1, dt=1e-8):
@@ -70,8 +71,8 @@ def _pair_scene(pos, radii, H, skin=0.5e-3):
 
 def _eval(s, img, v, w, r, H, nl, work, law, dt, update=True):
     m = RHO * np.pi * np.asarray(r) ** 2 * THICK
-    pair_damping(nl.meta[0], nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
-    pair_forces(nl.meta[0], nl.i, nl.j, nl.T, s, img, v, w, np.asarray(r, float), 1.0 / m, H, np.zeros((2, 2)),
+    GENERAL.pair_damping(nl.meta[0], nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
+    GENERAL.pair_forces(nl.meta[0], nl.i, nl.j, nl.T, s, img, v, w, np.asarray(r, float), 1.0 / m, H, np.zeros((2, 2)),
                 nl.spring, work["fpair"], work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"],
                 law.kn, law.kt,
                 law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, law.friction > 0, update, True,
@@ -141,7 +142,7 @@ def test_contact_power_matches_particle_power():
                 inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
     _eval(s, img, v, w, r, H, nl, work, law, 1e-6)
     F, tq = np.zeros((n, 2)), np.zeros(n)
-    gather(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
+    GENERAL.gather(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     p_part = np.sum(F * v) + np.sum(tq * w)
     p_cont = 0.0
     for c in np.nonzero(work["inc"][:k])[0]:
