@@ -28,13 +28,13 @@ packing:
   pressure: 2.5e5               # open: a twelfth of the confining stress: jammed, small overlaps
   local_damping: 0.7            # open: PFC's default for fast quasi-static compaction
   servo_gain: 5.0e-2
-  max_strain_rate: 50.0         # open: fast compaction of the gas: 34 000 steps (12 s) at 4000 discs
+  max_strain_rate: 50.0         # open: fast compaction of the gas: 35 500 steps (9 s) at 4000 discs
   stress_tolerance: 0.02
-  unbalanced_tolerance: 1.0e-2  # open: jammed is enough here; consolidation equilibrates to 1e-4 (e0 0.1535 vs 0.1511 at 1e-3)
+  unbalanced_tolerance: 1.0e-2  # open: jammed is enough here; consolidation equilibrates to 1e-4 (e0 0.1540 vs 0.1516 at 1e-3)
   max_steps: 400000
   check_every: 500
 consolidation:
-  confining_stress: 3.0e6       # open: with the friction below, e0 = 0.154 and mean overlap 1.03e-2 d50 (study consolidation)
+  confining_stress: 3.0e6       # open: with the friction below, e0 = 0.154 and mean overlap 1.02e-2 d50 (study consolidation)
   compaction_friction: 0.05     # open: near-frictionless compaction: e0 and overlap both within 0.004 and 2 % of the paper
   local_damping: 0.7            # open: equilibrium quickly; switched off for loading
   servo_gain: 2.0e-2
@@ -47,7 +47,7 @@ consolidation:
 biaxial:
   inertial_number: 2.0e-4       # open: errors far below the seed spread and sigma11 held to 0.2 % (1.0 % at I = 1e-3); study accuracy
   final_axial_strain: 0.25      # open: well into the critical state
-  servo_gain: 0.1               # open: sigma11 RMS deviation 0.24 % (0.02: 1.2 %; 0.05: 0.50 %), peak unchanged
+  servo_gain: 0.1               # open: sigma11 RMS deviation 0.21 % (first 6 %: 0.02: 0.95 %; 0.05: 0.39 %), peak unchanged
   max_strain_rate_factor: 10.0
   local_damping: 0.0
   record_every_strain: 5.0e-4

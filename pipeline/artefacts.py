@@ -21,7 +21,7 @@ import numpy as np
 import xarray as xr
 
 #: Bump when the layout of any artefact changes; older artefacts are then re-made.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 class ArtefactError(RuntimeError):

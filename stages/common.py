@@ -24,7 +24,8 @@ STATE_META: dict[str, tuple[str, str]] = {
     "contact_i": ("1", "first disc of the contact"),
     "contact_j": ("1", "second disc of the contact"),
     "contact_shift": ("1", "image shift S: branch = x_j + H S - x_i"),
-    "contact_spring": ("N", "tangential spring force on disc j (disc i gets minus it)"),
+    "contact_spring": ("N", "tangential spring force on disc j along t = (-n_y, n_x), n the unit branch from i to j "
+                              "(disc i gets minus it)"),
     "contact_normal_force": ("N", "normal contact force"),
     "contact_moment": ("N m", "sum over contacts of force (x) branch: stress times volume"),
     "reference_cell": ("m", "cell at the start of the current strain control"),

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from pipeline.artefacts import SCHEMA_VERSION
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -110,7 +112,7 @@ class TestArtefactErrors:
         data["parts"]["schema"] = 0
         stamp.write_text(json.dumps(data))
         r = cli("status", "--config", "configs/smoke.yaml", "--results", str(results))
-        assert "slip           stale: schema version 0 -> 1" in r.stdout
+        assert f"slip           stale: schema version 0 -> {SCHEMA_VERSION}" in r.stdout
 
     def test_missing_upstream_artefact_is_rebuilt_not_trusted(self, results):
         (results / "smoke" / "packing.nc").unlink()

@@ -71,7 +71,13 @@ def tile_state(st: dict, nx: int, ny: int) -> dict:
                 velocities=np.tile(np.asarray(st["velocities"]), (nx * ny, 1)),
                 spins=np.tile(np.asarray(st["spins"]), nx * ny),
                 contacts=dict(i=np.concatenate(ti), j=np.concatenate(tj), shift=np.concatenate(tS),
-                              spring=np.tile(np.asarray(st["contact_spring"]).reshape(-1, 2), (nx * ny, 1))))
+                              spring=_tile_rows(st["contact_spring"], nx * ny)))
+
+
+def _tile_rows(a, reps: int) -> np.ndarray:
+    """reps copies of a along its first axis (springs: (K,) scalars or, in older packings, (K, 2) vectors)."""
+    a = np.asarray(a)
+    return np.tile(a, (reps,) + (1,) * (a.ndim - 1))
 
 
 def permute_scene(sc: dict, order: np.ndarray) -> dict:

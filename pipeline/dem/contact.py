@@ -8,17 +8,18 @@ For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = 
 * normal force on j: Fn = kn delta - c_n (dv . n), c_n = 2 beta_n sqrt(m_eff kn), m_eff = m_i m_j / (m_i + m_j);
   Fn is clipped at 0: the dashpot may not make the contact attractive (the clip is counted as
   viscous dissipation, which stays >= 0 because the clip only acts while the discs separate).
-* tangential spring (force on j), incremental: the stored vector is first rotated into the current
-  tangent line keeping its magnitude, then  spring <- spring - kt dv_t dt.  If |spring| > mu kn delta
-  (Coulomb cap on the *elastic* normal force) it is rescaled to the cap (sliding) and the tangential
-  dashpot is off; otherwise f_t = spring - c_t dv_t (c_t = 2 beta_t sqrt(m_eff kt)).
-* force on j: f = Fn n + f_t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
-* pairs not in contact get spring = 0 and force, torque = 0 (the per-particle gather adds them: exact zeros).
+* tangential spring (force on j), incremental and scalar: s is the spring force along t, so it turns with the
+  contact (in 2D the tangent line is t itself: rotating a stored vector into the current tangent line, keeping
+  its magnitude, is the same thing); s <- s - kt (dv . t) dt. If |s| > mu kn delta (Coulomb cap on the *elastic*
+  normal force) it is set to +-cap (sliding) and the tangential dashpot is off; otherwise
+  f_t = s - c_t (dv . t) (c_t = 2 beta_t sqrt(m_eff kt)), along t.
+* force on j: f = Fn n + f_t t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
+* pairs not in contact get s = 0 and force, torque = 0 (the per-particle gather adds them: exact zeros).
 
 Energy increments per step (track_energy; see integrate.py for the balance):
-  friction: with a = rotated old spring, u = trial - a, cap c: (|trial| - c)(a . trial/|trial| + c) / (2 kt),
-  which is exactly (trapezoidal spring work) - (change of |spring|^2 / 2 kt) for the step;
-  viscous normal: -(Fn - kn delta) (dv . n) dt; viscous tangential: c_t |dv_t|^2 dt.
+  friction: with a = old spring, trial = a - kt (dv . t) dt, cap c: (|trial| - c)(a sign(trial) + c) / (2 kt),
+  which is exactly (trapezoidal spring work) - (change of s^2 / 2 kt) for the step;
+  viscous normal: -(Fn - kn delta) (dv . n) dt; viscous tangential: c_t (dv . t)^2 dt.
 """
 import numpy as np
 from numba import prange
@@ -27,8 +28,9 @@ from numba import prange
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
 N_ENERGY = 5
 
-# pairs per chunk of the parallel pair loop (fixed: the summation order must not depend on threads)
-PAIR_CHUNK = 2048
+# discs per block: pairs are summed in blocks of their first disc i (pairs are sorted by (i, j, T)), so a block
+# holds the same contacts whatever else the list holds (skin, rebuild timing); fixed, so sums do not depend on threads
+DISC_BLOCK = 1024
 N_PART = 7
 
 # kernel error codes
@@ -40,43 +42,78 @@ OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
+SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as the gather)
 
 
 def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, M, energy):
-    """Contact forces of all listed pairs, in key order, in parallel over fixed chunks of PAIR_CHUNK pairs.
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy):
+    """Contact forces of all listed pairs, in key order, in parallel over the pairs of fixed blocks of
+    DISC_BLOCK first discs.
 
-    Inputs: pair arrays (cap,), s/img/v (N, 2), w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
+    Inputs: pair arrays (cap,) (spring: N, the scalar tangential spring of each pair), s/img/v (N, 2), w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
     Outputs (per pair k): fpair (k, 2) N force on j; tcp (k,) = n x f (torques are -r n x f);
     delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag; cdamp (k,) N s/m the
     normal dashpot coefficient of each pair (pair_damping, kept with the list);
     M (2, 2) N*1 = sum_c f (x) d (reduced contact moment; V sigma = M H^T).
+    SCATTER builds (serial) also set F (N, 2) N and tq (N,) N m, the net force and torque per disc, equal bit
+    for bit to integrate.gather's (each disc's pairs are added in key order, starting from 0.0); else untouched.
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
-    Determinism: every pair writes only its own slots; the sums (M, energies) are taken per chunk
-    and the chunk sums are added in chunk order, so results do not depend on the thread count.
+    Determinism: every pair writes only its own slots; the sums (M, energies) are taken per block
+    and the block sums are added in block order, so results do not depend on the thread count; open
+    pairs add nothing, so they do not depend on which open pairs are listed (the skin) either.
     """
-    n_chunks = (npair + PAIR_CHUNK - 1) // PAIR_CHUNK
-    part = np.zeros((n_chunks, N_PART))
-    first_bad = np.full(n_chunks, -1, np.int64)
-    for c in prange(n_chunks):
-        m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _pair_range(
-            c * PAIR_CHUNK, min(npair, (c + 1) * PAIR_CHUNK), pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot,
-            spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction,
-            update, track)
-        part[c, 0] = m00
-        part[c, 1] = m01
-        part[c, 2] = m10
-        part[c, 3] = m11
-        part[c, 4] = e_fr
-        part[c, 5] = e_vn
-        part[c, 6] = e_vt
-        first_bad[c] = bad
-    # fixed-order combination of the chunk sums
+    n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
+    part = np.zeros((n_blocks, N_PART))
+    first_bad = np.full(n_blocks, -1, np.int64)
+    if SCATTER:
+        _zero_forces(F, tq)
+    for c in prange(n_blocks):
+        k0, k1 = _block_pairs(pi, npair, c)
+        sums = _pair_range(
+            k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+            kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq)
+        first_bad[c] = _store_sums(sums, part, c)
+    if SCATTER and FRICTION:
+        for p in range(s.shape[0]):
+            tq[p] = -r[p] * tq[p]
+    return _combine_blocks(part, first_bad, track, M, energy)
+
+
+def _zero_forces(F, tq):
+    """F, tq = 0 before a scatter (tq only exists with friction)."""
+    for p in range(F.shape[0]):
+        F[p, 0] = 0.0
+        F[p, 1] = 0.0
+        if FRICTION:
+            tq[p] = 0.0
+
+
+def _block_pairs(pi, npair, c):
+    """The pair range k0 <= k < k1 whose first disc lies in block c (pi is sorted)."""
+    lead = pi[:npair]
+    return np.searchsorted(lead, c * DISC_BLOCK), np.searchsorted(lead, (c + 1) * DISC_BLOCK)
+
+
+def _store_sums(sums, part, c):
+    """part[c] = the first N_PART entries of _pair_range's result; returns its bad-pair entry."""
+    part[c, 0] = sums[0]
+    part[c, 1] = sums[1]
+    part[c, 2] = sums[2]
+    part[c, 3] = sums[3]
+    part[c, 4] = sums[4]
+    part[c, 5] = sums[5]
+    part[c, 6] = sums[6]
+    return sums[7]
+
+
+def _combine_blocks(part, first_bad, track, M, energy):
+    """M and the energy counters from the block sums part (n_blocks, N_PART), added in block order; returns the
+    first bad pair of the first block that has one, or -1."""
     tot = np.zeros(N_PART)
     bad = -1
-    for c in range(n_chunks):
+    for c in range(part.shape[0]):
         for q in range(N_PART):
             tot[q] += part[c, q]
         if bad < 0 and first_bad[c] >= 0:
@@ -102,9 +139,10 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
 
 
 def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track):
-    """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's partial sums
-    (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1."""
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq):
+    """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
+    (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
+    SCATTER: also adds each contact's force and n x f to F and tq of its two discs (i first)."""
     # local accumulators: no stores to aliased arrays inside the loop
     m00 = 0.0
     m01 = 0.0
@@ -132,8 +170,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
             fpair[k, 1] = 0.0
             tcp[k] = 0.0
             if update:
-                spring[k, 0] = 0.0
-                spring[k, 1] = 0.0
+                spring[k] = 0.0
             continue
         dist = np.sqrt(d2)
         inv_d = 1.0 / dist
@@ -144,8 +181,6 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
             bad = k
         fel = kn * ov
         fnt = fel
-        sx = 0.0
-        sy = 0.0
         ftx = 0.0
         fty = 0.0
         if update:
@@ -162,68 +197,36 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
                 if ENERGY and track:
                     e_vn -= (fnt - fel) * vn * dt
             if FRICTION and has_friction:
-                ax = spring[k, 0]
-                ay = spring[k, 1]
-                a2 = ax * ax + ay * ay
-                if a2 > 0.0:
-                    # rotate the stored spring into the current tangent line, keeping its magnitude
-                    an = ax * nx + ay * ny
-                    px = ax - an * nx
-                    py = ay - an * ny
-                    p2 = px * px + py * py
-                    if p2 > 0.0:
-                        sc = np.sqrt(a2 / p2)
-                        ax = px * sc
-                        ay = py * sc
-                    else:
-                        ax = 0.0
-                        ay = 0.0
-                dtx = dvx - vn * nx
-                dty = dvy - vn * ny
-                sx = ax - kt * dtx * dt
-                sy = ay - kt * dty * dt
+                a_t = spring[k]
+                vt = dvy * nx - dvx * ny  # dv . t
+                st = a_t - kt * vt * dt
                 cap = mu * fel
-                s2 = sx * sx + sy * sy
-                if s2 > cap * cap:
-                    sm = np.sqrt(s2)
+                ft = st
+                if abs(st) > cap:
                     if ENERGY and track:
-                        e_fr += (sm - cap) * ((ax * sx + ay * sy) / sm + cap) / (2.0 * kt)
-                    sx *= cap / sm
-                    sy *= cap / sm
-                    ftx = sx
-                    fty = sy
-                else:
-                    ftx = sx
-                    fty = sy
-                    if DAMPING and beta_t > 0.0:
-                        meff = 1.0 / (inv_m[i] + inv_m[j])
-                        ct = 2.0 * beta_t * np.sqrt(meff * kt)
-                        ftx -= ct * dtx
-                        fty -= ct * dty
-                        if ENERGY and track:
-                            e_vt += ct * (dtx * dtx + dty * dty) * dt
-                spring[k, 0] = sx
-                spring[k, 1] = sy
+                        e_fr += (abs(st) - cap) * (a_t * np.sign(st) + cap) / (2.0 * kt)
+                    st = np.copysign(cap, st)
+                    ft = st
+                elif DAMPING and beta_t > 0.0:
+                    meff = 1.0 / (inv_m[i] + inv_m[j])
+                    ct = 2.0 * beta_t * np.sqrt(meff * kt)
+                    ft -= ct * vt
+                    if ENERGY and track:
+                        e_vt += ct * vt * vt * dt
+                spring[k] = st
+                ftx = -ft * ny
+                fty = ft * nx
         elif FRICTION and has_friction:
-            # static evaluation: stored spring, rotated, no increment
-            ax = spring[k, 0]
-            ay = spring[k, 1]
-            a2 = ax * ax + ay * ay
-            if a2 > 0.0:
-                an = ax * nx + ay * ny
-                px = ax - an * nx
-                py = ay - an * ny
-                p2 = px * px + py * py
-                if p2 > 0.0:
-                    sc = np.sqrt(a2 / p2)
-                    ftx = px * sc
-                    fty = py * sc
+            # static evaluation: the stored spring, no increment
+            ftx = -spring[k] * ny
+            fty = spring[k] * nx
         fx = fnt * nx + ftx
         fy = fnt * ny + fty
         fpair[k, 0] = fx
         fpair[k, 1] = fy
+        tc = nx * fty - ny * ftx
         if FRICTION:
-            tcp[k] = nx * fty - ny * ftx
+            tcp[k] = tc
         delta[k] = ov
         fn[k] = fnt
         inc[k] = 1
@@ -231,4 +234,13 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         m01 += fx * dy
         m10 += fy * dx
         m11 += fy * dy
+        if SCATTER:
+            # i before j, pairs in key order: the gather's order (and x + (-1.0 f) == x - f)
+            F[i, 0] -= fx
+            F[i, 1] -= fy
+            F[j, 0] += fx
+            F[j, 1] += fy
+            if FRICTION:
+                tq[i] += tc
+                tq[j] += tc
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

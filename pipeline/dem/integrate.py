@@ -9,8 +9,12 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
    (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
 3. neighbour list rebuilt if the skin could have been closed (neighbours.needs_rebuild);
 4. contact forces at n+1 (contact.pair_forces; tangential increments and dashpots use v^{n+1/2});
-5. per-particle gather in key order (no scatter), Cundall local damping, kick
+5. net force per particle, added in key order, Cundall local damping, kick
    v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
+Steps 4-5 (forces_kick): parallel builds compute all pairs, then gather per particle (no races);
+serial builds scatter each pair's force as it is computed and kick a chunk of particles as soon as the
+pairs of its block are done (a pair (i, j) has i <= j, so no later pair touches the chunk). Both add
+every particle's forces in the same order, so results are bit-identical.
 
 Fluctuation equations of motion m dv/dt = F (the small term -m L v of the SLLOD form is neglected,
 as in YADE's periodic cell), ds/dt = H^-1 v, so the total velocity is v + L x.
@@ -32,9 +36,9 @@ fluctuation velocities (translational + rotational) and D_local = -sum F_local .
 import numpy as np
 from numba import njit, prange
 
-from .contact import (DAMPING, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP,
-                      FRICTION, OK)
-from .neighbours import max_displacement2, rebuild, rebuild_due
+from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
+                      ERR_OVERLAP, FRICTION, N_PART, OK)
+from .neighbours import rebuild, rebuild_due
 
 # Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
 # parallel); the @njit ones carry no feature flags and are shared by every build.
@@ -42,8 +46,9 @@ from .neighbours import max_displacement2, rebuild, rebuild_due
 # indices into the float control array
 C_MODE0, C_MODE1, C_RATE0, C_RATE1, C_TARGET0, C_TARGET1, C_GAIN, C_MAXRATE, C_THICK = range(9)
 N_CTRL = 9
-# particles per chunk of the parallel particle loops (fixed: results must not depend on threads)
-PARTICLE_CHUNK = 1024
+# particles per chunk of the parallel particle loops (fixed: results must not depend on threads); the pair
+# blocks' size, so that the serial step can kick a chunk as soon as its pairs are done (_forces_kick_scatter)
+PARTICLE_CHUNK = DISC_BLOCK
 # indices into the law array
 L_KN, L_KT, L_MU, L_BN, L_BT, L_ALPHA = range(6)
 
@@ -78,8 +83,7 @@ def _drift(s, img, v, Hm, dt, s_ref, img_ref):
     cmax = np.zeros(n_chunks)
     for c in prange(n_chunks):
         p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        _drift_range(p0, p1, s, img, v, Hm, dt)
-        cmax[c] = max_displacement2(p0, p1, s, img, Hm, s_ref, img_ref)
+        cmax[c] = _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref)
     m2 = 0.0
     for c in range(n_chunks):
         if cmax[c] > m2:
@@ -88,12 +92,15 @@ def _drift(s, img, v, Hm, dt, s_ref, img_ref):
 
 
 @njit(cache=True)
-def _drift_range(p0, p1, s, img, v, Hm, dt):
+def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
+    """The drift of particles p0 <= p < p1; returns their largest squared displacement since the rebuild
+    (neighbours.max_displacement2's arithmetic, in the same pass)."""
     det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
     i00 = Hm[1, 1] / det
     i01 = -Hm[0, 1] / det
     i10 = -Hm[1, 0] / det
     i11 = Hm[0, 0] / det
+    m2 = 0.0
     for p in range(p0, p1):
         vx = v[p, 0] * dt
         vy = v[p, 1] * dt
@@ -110,6 +117,14 @@ def _drift_range(p0, p1, s, img, v, Hm, dt):
                     x = 0.0
                     img[p, a] += 1
                 s[p, a] = x
+        dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
+        dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
+        ux = Hm[0, 0] * dx + Hm[0, 1] * dy
+        uy = Hm[1, 0] * dx + Hm[1, 1] * dy
+        u2 = ux * ux + uy * uy
+        if u2 > m2:
+            m2 = u2
+    return m2
 
 
 def _gather(csr_start, csr_ent, fpair, tcp, r, F, tq):
@@ -201,12 +216,64 @@ def _gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, a
     return OK, -1
 
 
+def _forces_kick_gather(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
+                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
+                        jump_frac, energy):
+    """Steps 4-5 in a parallel build: pair_forces, then gather_kick. Returns (code, index)."""
+    bad = pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc,
+                      cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction,
+                      True, track, F, tq, M, energy)
+    if bad >= 0:
+        return ERR_OVERLAP, bad
+    return gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA], dt,
+                       has_friction, track, jump_frac, energy)
+
+
+def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
+                         fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
+                         jump_frac, energy):
+    """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
+    kick. Same arithmetic and order as _forces_kick_gather, and the same error precedence (any bad overlap
+    first, then the first kick error in particle order). Returns (code, index)."""
+    n = s.shape[0]
+    n_blocks = (n + DISC_BLOCK - 1) // DISC_BLOCK
+    part = np.zeros((n_blocks, N_PART))
+    first_bad = np.full(n_blocks, -1, np.int64)
+    _zero_forces(F, tq)
+    dl = 0.0
+    code = OK
+    where = -1
+    for c in range(n_blocks):
+        k0, k1 = _block_pairs(pi, npair, c)
+        sums = _pair_range(
+            k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+            law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
+            F, tq)
+        first_bad[c] = _store_sums(sums, part, c)
+        p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
+        if FRICTION:
+            for p in range(p0, p1):
+                tq[p] = -r[p] * tq[p]
+        if code == OK:
+            d, code, where = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt, has_friction,
+                                         track, jump_frac)
+            dl += d
+    bad = _combine_blocks(part, first_bad, track, M, energy)
+    if bad >= 0:
+        return ERR_OVERLAP, bad
+    if code != OK:
+        return code, where
+    if ENERGY and track:
+        energy[E_LOCAL] += dl
+    return OK, -1
+
+
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
                old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
                law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out):
     """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds].
-    Compiled by kernels.step_kernels(features): drift, pair_forces, gather_kick and pair_damping are that
+    Compiled by kernels.step_kernels(features): drift, forces_kick and pair_damping are that
     build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
     advanced and must be discarded by the caller."""
     kn = law[L_KN]
@@ -234,12 +301,12 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 return
             out[3] += 1
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
-        bad = pair_forces(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
-                          delta, fn, inc, cdamp, kn, law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                          overlap_frac, has_friction, True, track, M, energy)
-        if bad >= 0:
-            out[0] = ERR_OVERLAP
-            out[2] = bad
+        code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
+                              delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
+                              has_friction, track, jump_frac, energy)
+        if code != OK:
+            out[0] = code
+            out[2] = p
             return
         if ENERGY and track:
             wk = 0.0
@@ -247,10 +314,4 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 for b in range(2):
                     wk += Hdot[a, b] * (M_old[a, b] + M[a, b])
             energy[E_WORK] -= 0.5 * dt * wk
-        code, p = gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA],
-                              dt, has_friction, track, jump_frac, energy)
-        if code != OK:
-            out[0] = code
-            out[2] = p
-            return
     out[1] = n_steps

@@ -23,8 +23,10 @@ SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest bu
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
-workqueue on a busy machine). Both do the same arithmetic in the same order (fixed chunks, chunk sums
-combined in chunk order), so results are bit-identical for any thread count.
+workqueue on a busy machine). Both do the same arithmetic in the same order (fixed blocks, block sums
+combined in block order; a serial build scatters each pair's force into its discs as it goes, a parallel
+one gathers them per disc afterwards, in the same key order), so results are bit-identical for any thread
+count.
 """
 from __future__ import annotations
 
@@ -82,7 +84,8 @@ class Features:
 
 @dataclass(frozen=True)
 class Kernels:
-    """One build: run_block (integrate._run_block), pair_forces, gather, pair_damping."""
+    """One build: run_block (integrate._run_block), pair_forces, gather, pair_damping. A serial build's
+    pair_forces also sets the per-particle F and tq (its gather then recomputes the same values)."""
     features: Features
     run_block: object
     pair_forces: object
@@ -108,7 +111,9 @@ def step_kernels(features: Features) -> Kernels:
 
 def build(features: Features, *, cache: bool = True) -> Kernels:
     """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
-    flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy}
+    # serial builds scatter forces in the pair loop (no gather pass); parallel ones gather (no races)
+    flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy,
+             "SCATTER": not features.parallel}
     tag = f"{features.tag}_{_ENGINE_HASH}"
     g_contact = {**vars(contact), **flags}
     g_integrate = {**vars(integrate), **flags}
@@ -123,7 +128,8 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
         return njit(cache=cache, parallel=features.parallel and has_prange, error_model="numpy")(f)
 
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
-    g_contact["_pair_range"] = jit(contact._pair_range, g_contact)
+    for name in ("_pair_range", "_zero_forces", "_block_pairs", "_store_sums", "_combine_blocks"):
+        g_contact[name] = g_integrate[name] = jit(getattr(contact, name), g_contact)
     pair_forces = jit(contact._pair_forces, g_contact, True)
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
     g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
@@ -132,5 +138,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     g_integrate.update(pair_forces=pair_forces, pair_damping=pair_damping, gather=gather,
                        drift=jit(integrate._drift, g_integrate, True),
                        gather_kick=jit(integrate._gather_kick, g_integrate, True))
+    fk = integrate._forces_kick_gather if features.parallel else integrate._forces_kick_scatter
+    g_integrate["forces_kick"] = jit(fk, g_integrate)
     run_block = jit(integrate._run_block, g_integrate)
     return Kernels(features, run_block, pair_forces, gather, pair_damping)

@@ -37,7 +37,7 @@ def contact_stats(npair, pi, pj, inc, delta, fpair, spring, F, kn, kt, friction,
     """Per-contact statistics of the last force evaluation.
 
     Returns (n_contacts, mean_overlap m, max_overlap m, elastic_normal J, elastic_tangential J,
-    unbalanced_force_ratio, z_no_rattlers). Elastic energies: kn delta^2 / 2 and |spring|^2 / (2 kt).
+    unbalanced_force_ratio, z_no_rattlers). Elastic energies: kn delta^2 / 2 and spring^2 / (2 kt).
     Unbalanced ratio = mean_p |F_p| / mean_c |f_c| (0 without contacts or contact force).
     Rattlers: particles with fewer than 2 contacts (3 if frictionless) are removed iteratively;
     Z without rattlers = 2 Nc' / N' over the remaining particles (0 if none remain).
@@ -59,7 +59,7 @@ def contact_stats(npair, pi, pj, inc, delta, fpair, spring, F, kn, kt, friction,
                 ov_max = ov
             en += 0.5 * kn * ov * ov
             if kt > 0.0:
-                et += (spring[k, 0] ** 2 + spring[k, 1] ** 2) / (2.0 * kt)
+                et += spring[k] * spring[k] / (2.0 * kt)
             fsum += np.sqrt(fpair[k, 0] ** 2 + fpair[k, 1] ** 2)
             cnt[pi[k]] += 1
             cnt[pj[k]] += 1

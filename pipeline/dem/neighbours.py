@@ -29,8 +29,8 @@ from .space import face_heights
 class NeighbourList:
     """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
 
-    i, j (cap,) int64; T (cap, 2) int64 unwrapped shifts; spring (cap, 2) N tangential spring
-    (force on j, history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
+    i, j (cap,) int64; T (cap, 2) int64 unwrapped shifts; spring (cap,) N tangential spring
+    (force on j along t = (-n_y, n_x), n from i to j; history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
     csr_start (N+1,), csr_ent (2 cap,) int64; s_ref, img_ref (N, 2), H_ref (2, 2) positions at the
     last rebuild; head (bin_capacity,), nxt (N,) cell-list scratch; old_* scratch for the spring merge.
     """
@@ -85,12 +85,12 @@ def _bin_capacity(H, cutoff):
 def _empty(n, cap, bcap, skin, r_max):
     return NeighbourList(
         i=np.zeros(cap, np.int64), j=np.zeros(cap, np.int64), T=np.zeros((cap, 2), np.int64),
-        spring=np.zeros((cap, 2)), meta=np.zeros(4, np.int64),
+        spring=np.zeros(cap), meta=np.zeros(4, np.int64),
         csr_start=np.zeros(n + 1, np.int64), csr_ent=np.zeros(2 * cap, np.int64),
         s_ref=np.zeros((n, 2)), img_ref=np.zeros((n, 2), np.int64), H_ref=np.zeros((2, 2)),
         head=np.zeros(bcap, np.int64), nxt=np.zeros(n, np.int64),
         old_i=np.zeros(cap, np.int64), old_j=np.zeros(cap, np.int64), old_T=np.zeros((cap, 2), np.int64),
-        old_sp=np.zeros((cap, 2)), skin=float(skin), r_max=float(r_max))
+        old_sp=np.zeros(cap), skin=float(skin), r_max=float(r_max))
 
 
 def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
@@ -317,13 +317,12 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
     # keep the history of pairs with a nonzero spring; they are sorted by key already
     m = 0
     for k in range(n_old):
-        if spring[k, 0] != 0.0 or spring[k, 1] != 0.0:
+        if spring[k] != 0.0:
             old_i[m] = pi[k]
             old_j[m] = pj[k]
             old_T[m, 0] = pT[k, 0]
             old_T[m, 1] = pT[k, 1]
-            old_sp[m, 0] = spring[k, 0]
-            old_sp[m, 1] = spring[k, 1]
+            old_sp[m] = spring[k]
             m += 1
     n, brute = _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt)
     if n < 0:
@@ -337,13 +336,11 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
     # merge springs by key (two sorted sequences)
     a = 0
     for k in range(n):
-        spring[k, 0] = 0.0
-        spring[k, 1] = 0.0
+        spring[k] = 0.0
         while a < m and _key_less(old_i[a], old_j[a], old_T[a, 0], old_T[a, 1], pi[k], pj[k], pT[k, 0], pT[k, 1]):
             a += 1
         if a < m and old_i[a] == pi[k] and old_j[a] == pj[k] and old_T[a, 0] == pT[k, 0] and old_T[a, 1] == pT[k, 1]:
-            spring[k, 0] = old_sp[a, 0]
-            spring[k, 1] = old_sp[a, 1]
+            spring[k] = old_sp[a]
             a += 1
     # CSR of pairs per particle, in key order (gather order)
     n_part = s.shape[0]

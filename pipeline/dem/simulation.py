@@ -106,7 +106,9 @@ class Simulation:
         spins (N,) rad/s; cell_rate (2,2) m/s (informational: the control sets it every step);
         images (N,2) int image counters of the given positions (default 0; wrapping on entry adds to them);
         contacts: optional dict with 'i','j' (K,) int, 'shift' (K,2) int (b = x_j + H shift - x_i for the
-        positions as given), 'spring' (K,2) N (tangential force on j) to restore tangential history."""
+        positions as given), 'spring' N to restore tangential history: (K,) the
+        tangential spring force on j along t = (-n_y, n_x) (n = b / |b|), or (K, 2) that force as a vector (its
+        component along t is kept)."""
         H = np.array(cell, dtype=np.float64).reshape(2, 2)
         x = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
         s, wr = wrap(to_reduced(x, H))
@@ -117,7 +119,8 @@ class Simulation:
             cj = np.asarray(contacts["j"], np.int64)
             # unwrapped shift T = S - img_j + img_i; the wrap on entry cancels out
             T = np.asarray(contacts["shift"], np.int64).reshape(-1, 2) - img0[cj] + img0[ci]
-            hist = (ci, cj, T, np.asarray(contacts["spring"], np.float64).reshape(-1, 2))
+            S = np.asarray(contacts["shift"], np.int64).reshape(-1, 2)
+            hist = (ci, cj, T, _spring_along_tangent(contacts["spring"], x[cj] + S @ H.T - x[ci]))
         self._setup(s, img0 + wr, radii, H, velocities, spins, cell_rate, hist, None, density, thickness,
                     law, dt, skin, track_energy)
 
@@ -188,7 +191,7 @@ class Simulation:
         swap = (ci > cj) | ((ci == cj) & ((T[:, 0] < 0) | ((T[:, 0] == 0) & (T[:, 1] < 0))))
         ci[swap], cj[swap] = cj[swap], ci[swap].copy()
         T[swap] = -T[swap]
-        sp[swap] = -sp[swap]  # force on the new j is minus the force on the old j
+        # sp unchanged: the force on the new j is minus the old one, and so is the new t
         order = np.lexsort((T[:, 1], T[:, 0], cj, ci))
         return ci[order], cj[order], T[order], sp[order]
 
@@ -215,7 +218,8 @@ class Simulation:
         k.pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
                       self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
                       self._cdamp,
-                      la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, M, self._energy)
+                      la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, self._F, self._tq, M,
+                      self._energy)
         k.gather(nl.csr_start, nl.csr_ent, self._fpair, self._tcp, self._r, self._F, self._tq)
         return M
 
@@ -349,9 +353,8 @@ class Simulation:
             idx = int(out[2])
             self._restore(backup)
             if code == ERR_OVERFLOW:
-                # redo the block with a bigger list: deterministic (the same overflow recurs at the same step),
-                # though not identical to a run that started with the bigger list (pair_forces sums over fixed
-                # chunks of the list, whose boundaries move with the list's composition)
+                # redo the block with a bigger list: the same results as a run that started with it (sums run
+                # over blocks of first discs and open pairs add nothing, so the list's capacity does not matter)
                 self._nl = grow(self._nl, self._s, self._img, self._r, self._H)
                 self._alloc_pair_work()
                 self._static_forces()
@@ -489,7 +492,8 @@ class Simulation:
     def state(self):
         """Full state for an exact restart (see from_state). Contacts: pairs with overlap > 0 or a
         nonzero spring; contact_shift S is for the wrapped positions (b = x_j + H S - x_i);
-        contact_spring (K, 2) N is the tangential spring force on disc j (disc i gets minus it);
+        contact_spring (K,) N is the tangential spring force on disc j along t = (-n_y, n_x), n = b / |b|
+        (disc i gets minus it);
         contact_normal_force (K,) N the last normal force (dashpot included, 0 for open pairs);
         contact_moment (2, 2) = sum_c f_c (x) d_c (reduced branch d, V sigma = M H^T) is the servo state;
         reference_cell / control_signature keep the strain-control H0 across restarts; energy (5,) J =
@@ -497,7 +501,7 @@ class Simulation:
         nl = self._nl
         k = nl.n_pairs
         sp = nl.spring[:k]
-        keep = (self._inc[:k] > 0) | (sp[:, 0] != 0) | (sp[:, 1] != 0)
+        keep = (self._inc[:k] > 0) | (sp != 0)
         ci, cj = nl.i[:k][keep], nl.j[:k][keep]
         S = nl.T[:k][keep] + self._img[cj] - self._img[ci]
         st = dict(positions=to_cartesian(self._s, self._H), reduced=self._s.copy(), images=self._img.copy(),
@@ -524,7 +528,9 @@ class Simulation:
         ci = np.asarray(state["contact_i"], np.int64)
         cj = np.asarray(state["contact_j"], np.int64)
         T = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2) - img[cj] + img[ci]
-        hist = (ci, cj, T, np.asarray(state["contact_spring"], np.float64).reshape(-1, 2))
+        S = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2)
+        x = np.asarray(state["positions"], np.float64).reshape(-1, 2)
+        hist = (ci, cj, T, _spring_along_tangent(state["contact_spring"], x[cj] + S @ np.asarray(state["cell"]).T - x[ci]))
         self._setup(np.array(state["reduced"], np.float64), img.copy(), state["radii"], np.array(state["cell"]),
                     state["velocities"], state["spins"], state["cell_rate"], hist, state["contact_moment"],
                     density, thickness, law, dt, skin, track_energy)
@@ -540,6 +546,19 @@ class Simulation:
         self._time_origin = float(state.get("time_origin", state["time"]))
         self._step_origin = int(state.get("step_origin", state["step"]))
         return self
+
+
+def _spring_along_tangent(spring, branch):
+    """Tangential springs (K,) N along t = (-n_y, n_x), n = branch / |branch| (K, 2): a (K,) input as given, a
+    (K, 2) force vector by its component along t (exact for a vector along t, up to rounding)."""
+    sp = np.asarray(spring, np.float64)
+    if sp.ndim == 1:
+        return sp.copy()
+    sp = sp.reshape(-1, 2)
+    b = np.asarray(branch, np.float64).reshape(-1, 2)
+    d = np.hypot(b[:, 0], b[:, 1])
+    d = np.where(d > 0, d, 1.0)  # coincident discs are refused later, with their indices
+    return (sp[:, 1] * b[:, 0] - sp[:, 0] * b[:, 1]) / d
 
 
 def _stack(recs):

@@ -76,7 +76,7 @@ def _eval(s, img, v, w, r, H, nl, work, law, dt, update=True):
                 nl.spring, work["fpair"], work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"],
                 law.kn, law.kt,
                 law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, law.friction > 0, update, True,
-                work["M"], work["energy"])
+                np.zeros((len(r), 2)), np.zeros(len(r)), work["M"], work["energy"])
 
 
 def test_pressed_and_sheared_follows_spring_then_slides():
@@ -108,21 +108,24 @@ def test_pressed_and_sheared_follows_spring_then_slides():
 
 
 def test_spring_rotates_with_the_normal():
+    """The spring is a scalar along t = (-n_y, n_x): when the contact turns, its force turns with it,
+    magnitude kept, still tangent and opposing the same sense of sliding."""
     H = np.diag([L, L])
     r = np.array([R, R])
     delta = 3e-5
     law = ContactLaw(KN, KT, 0.5)
     s, img, nl, work = _pair_scene([[0.02, 0.02], [0.02 + 2 * R - delta, 0.02]], r, H)
-    nl.spring[0] = [0.0, -100.0]
+    nl.spring[0] = -100.0  # n = +x, t = +y: a force of 100 N along -y on disc 1
     theta = 0.3
     d = (2 * R - delta) * np.array([np.cos(theta), np.sin(theta)])
     s[1] = to_reduced(np.array([[0.02, 0.02]]) + d, H)[0]
     _eval(s, img, np.zeros((2, 2)), np.zeros(2), r, H, nl, work, law, 1e-6)
     n = d / np.linalg.norm(d)
-    sp = nl.spring[0]
-    assert np.linalg.norm(sp) == pytest.approx(100.0, rel=1e-12)
-    assert abs(sp @ n) < 1e-9
-    assert sp @ np.array([-n[1], n[0]]) < 0  # still opposing the same sense of sliding
+    f_t = work["fpair"][0] - work["fn"][0] * n  # tangential part of the force on disc 1
+    assert nl.spring[0] == -100.0  # no sliding velocity: no increment
+    assert np.linalg.norm(f_t) == pytest.approx(100.0, rel=1e-12)
+    assert abs(f_t @ n) < 1e-9
+    assert f_t @ np.array([-n[1], n[0]]) == pytest.approx(-100.0, rel=1e-12)  # still opposing the same sense
 
 
 def test_contact_power_matches_particle_power():
@@ -135,7 +138,7 @@ def test_contact_power_matches_particle_power():
     nl = nb.allocate(s, img, r, H, 0.2e-3)
     cap = nl.capacity
     k = nl.n_pairs
-    nl.spring[:k] = rng.normal(0, 10, (k, 2))
+    nl.spring[:k] = rng.normal(0, 10, k)
     law = ContactLaw(KN, KT, 0.5, normal_damping=0.2, tangential_damping=0.2)
     v, w = rng.normal(0, 0.1, (n, 2)), rng.normal(0, 50, n)
     work = dict(fpair=np.zeros((cap, 2)), tcp=np.zeros(cap), delta=np.zeros(cap), fn=np.zeros(cap),

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
+from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
-from pipeline.dem.contact import PAIR_CHUNK
+from pipeline.dem.contact import DISC_BLOCK
 
 from .helpers import KN, KT, RHO, THICK
 
@@ -117,8 +118,7 @@ def _assert_same_state(sa, sb):
 @pytest.mark.parametrize("skin2", [None, 0.05e-3])
 def test_exact_restart(packing, skin2):
     """run(a); state; from_state; run(b) == run(a + b) bit for bit, also with a different Verlet skin
-    (per-pair forces do not depend on when the list was rebuilt; this scene's list is one pair chunk, so
-    the chunked sums do not either: with several chunks their boundaries move with the list's composition)."""
+    (per-pair forces do not depend on when the list was rebuilt, nor do the sums: see the next test)."""
     law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.1)
     ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 3.0), target_stress=(2.5e6, 0.0))
     st0 = _with_velocities(packing, 0.05)
@@ -127,12 +127,30 @@ def test_exact_restart(packing, skin2):
     part = _sim(st0, law)
     part.run(1000, ctrl, record_every=500)
     cont = _sim(part.state(), law, skin=skin2)
-    assert cont._nl.capacity <= PAIR_CHUNK  # one chunk whatever the skin (see the docstring)
     rec_cont = cont.run(2000, ctrl, record_every=500)
     _assert_same_state(full.state(), cont.state())
     for k in rec_cont:
         np.testing.assert_array_equal(rec_full[k][2:], rec_cont[k], err_msg=k)
     assert full.time == cont.time and full.step == cont.step == int(packing["step"]) + 3000
+
+
+def test_results_do_not_depend_on_the_skin():
+    """Sums run over blocks of first discs and open pairs add nothing, so the Verlet skin (which open pairs
+    are listed, and when the list is rebuilt) leaves every result bit-identical, on several disc blocks."""
+    pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
+    assert len(r) > DISC_BLOCK
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, local_damping=0.05)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e6, 0.0), servo_gain=1e-2,
+                       max_strain_rate=50.0)
+    v = np.random.default_rng(0).normal(0, 0.5, (len(r), 2))
+    runs = []
+    for skin in (2e-5, 2e-4):
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=skin, velocities=v)
+        sim.run(600, ctrl, record_every=200)
+        runs.append(sim)
+    thin, thick = runs
+    assert thin._nl.meta[2] > thick._nl.meta[2] and thin._nl.n_pairs < thick._nl.n_pairs
+    _assert_same_state(thin.state(), thick.state())
 
 
 def test_set_law_switches_friction_on(packing):

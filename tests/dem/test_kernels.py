@@ -129,7 +129,7 @@ class TestCodeIsLeftOut:
         sim.set_law(UNDAMPED)
         assert np.all(sim._cdamp[:sim._nl.n_pairs] == 0.0)
 
-    # measured: friction -32 %, damping -2.6 %, energy -2.8 % of the pair loop's instructions
+    # measured: friction -31 %, damping -2.2 %, energy -2.3 % of the pair loop's instructions
     @pytest.mark.parametrize("off,most", [("friction", 0.8), ("damping", 1.0), ("energy", 1.0)])
     def test_smaller_machine_code(self, off, most):
         pos, r, H = hex_scene(6, n_rows=6)

@@ -34,11 +34,15 @@ def test_hexagonal_lattice_stress():
     assert m["void_ratio"] == pytest.approx((np.linalg.det(H) - solid) / solid, rel=1e-12)
 
 
-def test_rotating_scene_rotates_stress(packing):
+@pytest.mark.parametrize("as_vectors", [False, True], ids=["scalar springs", "spring vectors"])
+def test_rotating_scene_rotates_stress(packing, as_vectors):
+    """Turning the scene a quarter turn turns the stress; springs given as scalars along t (unchanged by the
+    turn) or as arbitrary force vectors (turned with the scene; their component along t is taken)."""
     st = packing
     law = ContactLaw(KN, KT, 0.5)
     rng = np.random.default_rng(0)
-    springs = rng.normal(0, 20.0, st["contact_spring"].shape)  # arbitrary tangential history
+    k = len(st["contact_i"])
+    springs = rng.normal(0, 20.0, (k, 2) if as_vectors else k)  # arbitrary tangential history
     contacts = dict(i=st["contact_i"], j=st["contact_j"], shift=st["contact_shift"], spring=springs)
     H = st["cell"]
     a = Simulation(st["positions"], st["radii"], H, density=RHO, thickness=THICK, law=law, dt=1e-6,
@@ -48,7 +52,7 @@ def test_rotating_scene_rotates_stress(packing):
     H2 = np.diag([H[1, 1], H[0, 0]])
     S = st["contact_shift"]
     contacts2 = dict(i=st["contact_i"], j=st["contact_j"], shift=np.stack([-S[:, 1], S[:, 0]], 1),
-                     spring=springs @ Rm.T)
+                     spring=springs @ Rm.T if as_vectors else springs)
     b = Simulation(st["positions"] @ Rm.T, st["radii"], H2, density=RHO, thickness=THICK, law=law, dt=1e-6,
                    contacts=contacts2)
     sa, sb = a.measure()["stress"], b.measure()["stress"]

@@ -105,13 +105,13 @@ def test_spring_history_survives_rebuild():
     s, img = wrap(rng.random((n, 2)))
     nl = nb.allocate(s, img, r, H, 0.5e-3)
     k = nl.n_pairs
-    nl.spring[:k] = rng.normal(size=(k, 2))
-    before = {key: tuple(sp) for key, sp in zip(sorted(_listed(nl)), nl.spring[:k])}
+    nl.spring[:k] = rng.normal(size=k)
+    before = {key: sp for key, sp in zip(sorted(_listed(nl)), nl.spring[:k])}
     # wrap-invariance of the key: shift everything across the boundary, images compensate
     s2, w = wrap(s + 0.5)
     img2 = img + w
     nb.update(nl, s2, img2, r, H)
-    after = {(int(a), int(b), int(c), int(d)): tuple(sp)
+    after = {(int(a), int(b), int(c), int(d)): sp
              for a, b, (c, d), sp in zip(nl.i[:nl.n_pairs], nl.j[:nl.n_pairs], nl.T[:nl.n_pairs], nl.spring)}
     assert set(after) == set(before)
     for key in before:

@@ -1,5 +1,6 @@
-"""Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, so 1 and 2
-numba threads give bit-identical states (scene large enough for several pair and particle chunks)."""
+"""Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, and the serial
+build's scatter adds each disc's forces in the parallel gather's order, so 1 and 2 numba threads give
+bit-identical states (scene large enough for several disc blocks)."""
 import numba
 import numpy as np
 import pytest
@@ -7,15 +8,14 @@ import pytest
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
 from pipeline.dem import simulation
-from pipeline.dem.contact import PAIR_CHUNK
-from pipeline.dem.integrate import PARTICLE_CHUNK
+from pipeline.dem.contact import DISC_BLOCK
 
 from .helpers import KN, KT, RHO, THICK, assert_same_state
 
 
 def _run(threads, friction=0.5):
     pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
-    assert len(r) > PARTICLE_CHUNK and 3 * len(r) > 2 * PAIR_CHUNK
+    assert len(r) > DISC_BLOCK
     law = ContactLaw(kn=KN, kt=KT, friction=friction, normal_damping=0.1, local_damping=0.05)
     rng = np.random.default_rng(0)
     sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=5e-5,

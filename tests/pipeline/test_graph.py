@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.artefacts import var
+from pipeline.artefacts import SCHEMA_VERSION, var
 from pipeline.config import build_config
 from pipeline.graph import Graph, Stage, StageOutput
 
@@ -126,7 +126,7 @@ class TestOutputs:
         g = make()
         run_all(g)
         with xr.open_dataset(g.artefact_path("b")) as ds:
-            assert ds.attrs["schema_version"] == 1 and ds.attrs["stage"] == "b"
+            assert ds.attrs["schema_version"] == SCHEMA_VERSION and ds.attrs["stage"] == "b"
             assert json.loads(ds.attrs["config"]) == {"slip": g.config.model_dump(mode="json")["slip"]}
             assert set(json.loads(ds.attrs["upstream_sha256"])) == {"a"}
             assert ds.attrs["code_version"].startswith("0.1.0+code.")
