@@ -38,7 +38,7 @@ from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
                       ERR_OVERLAP, FRICTION, N_PART, OK)
-from .neighbours import rebuild, rebuild_due
+from .neighbours import displacement2, rebuild, rebuild_due
 
 # Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
 # parallel); the @njit ones carry no feature flags and are shared by every build.
@@ -117,11 +117,7 @@ def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
                     x = 0.0
                     img[p, a] += 1
                 s[p, a] = x
-        dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
-        dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
-        ux = Hm[0, 0] * dx + Hm[0, 1] * dy
-        uy = Hm[1, 0] * dx + Hm[1, 1] * dy
-        u2 = ux * ux + uy * uy
+        u2 = displacement2(p, s, img, Hm, s_ref, img_ref)
         if u2 > m2:
             m2 = u2
     return m2

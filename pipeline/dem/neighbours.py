@@ -171,14 +171,20 @@ def max_displacement2(p0, p1, s, img, H, s_ref, img_ref):
     """Largest squared Cartesian displacement (m^2, current cell H) of particles p0..p1-1 since the rebuild."""
     m2 = 0.0
     for p in range(p0, p1):
-        dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
-        dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
-        ux = H[0, 0] * dx + H[0, 1] * dy
-        uy = H[1, 0] * dx + H[1, 1] * dy
-        u2 = ux * ux + uy * uy
+        u2 = displacement2(p, s, img, H, s_ref, img_ref)
         if u2 > m2:
             m2 = u2
     return m2
+
+
+@njit(cache=True, inline="always")
+def displacement2(p, s, img, H, s_ref, img_ref):
+    """Squared Cartesian displacement (m^2, current cell H) of particle p since the rebuild."""
+    dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
+    dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
+    ux = H[0, 0] * dx + H[0, 1] * dy
+    uy = H[1, 0] * dx + H[1, 1] * dy
+    return ux * ux + uy * uy
 
 
 @njit(cache=True)
