@@ -14,7 +14,8 @@ For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = 
   normal force) it is set to +-cap (sliding) and the tangential dashpot is off; otherwise
   f_t = s - c_t (dv . t) (c_t = 2 beta_t sqrt(m_eff kt)), along t.
 * force on j: f = Fn n + f_t t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
-* pairs not in contact get s = 0 and force, torque = 0 (the per-particle gather adds them: exact zeros).
+* pairs not in contact get s = 0 and force, torque = 0 (a parallel build's per-disc gather adds them: exact
+  zeros; a serial build's scatter skips them).
 
 Energy increments per step (track_energy; see integrate.py for the balance):
   friction: with a = old spring, trial = a - kt (dv . t) dt, cap c: (|trial| - c)(a sign(trial) + c) / (2 kt),
@@ -60,8 +61,8 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
-    Determinism: every pair writes only its own slots; the sums (M, energies) are taken per block
-    and the block sums are added in block order, so results do not depend on the thread count; open
+    Determinism: every pair writes only its own slots (and, in SCATTER builds, which are serial, its two
+    discs' F and tq); the sums (M, energies) are taken per block and the block sums are added in block order, so results do not depend on the thread count; open
     pairs add nothing, so they do not depend on which open pairs are listed (the skin) either.
     """
     n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
@@ -166,7 +167,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         d2 = bx * bx + by * by
         if not d2 < rr * rr:
             inc[k] = 0
-            fpair[k, 0] = 0.0  # the gather adds every listed pair
+            fpair[k, 0] = 0.0  # a parallel build's gather adds every listed pair
             fpair[k, 1] = 0.0
             tcp[k] = 0.0
             if update:

@@ -8,7 +8,8 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
 2. drift  s^{n+1} = s^n + (H^{n+1})^-1 v^{n+1/2} dt, wrapped into [0, 1) with the image counter;
    (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
 3. neighbour list rebuilt if the skin could have been closed (neighbours.needs_rebuild);
-4. contact forces at n+1 (contact.pair_forces; tangential increments and dashpots use v^{n+1/2});
+4. contact forces at n+1 (the contact law of contact._pair_range; tangential increments and dashpots use
+   v^{n+1/2});
 5. net force per particle, added in key order, Cundall local damping, kick
    v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
 Steps 4-5 (forces_kick): parallel builds compute all pairs, then gather per particle (no races);
@@ -91,7 +92,6 @@ def _drift(s, img, v, Hm, dt, s_ref, img_ref):
     return m2
 
 
-@njit(cache=True)
 def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
     """The drift of particles p0 <= p < p1; returns their largest squared displacement since the rebuild
     (neighbours.max_displacement2's arithmetic, in the same pass)."""

@@ -1,6 +1,6 @@
 """Step kernels compiled for the features a scene uses (and for serial or parallel execution).
 
-The kernel sources in contact.py and integrate.py test three module flags, FRICTION, DAMPING and ENERGY,
+The kernel sources in contact.py and integrate.py test three feature flags, FRICTION, DAMPING and ENERGY,
 next to their run-time arguments (``if FRICTION and has_friction``). numba freezes globals as
 compile-time constants, so a build with a flag False has no code for that feature at all:
 
@@ -134,6 +134,9 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
     g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
     g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
+    # compiled here, not as a shared @njit: it inlines neighbours.displacement2, and only a build's cache name
+    # carries the hash of every source file (numba's own cache check looks at the caller's file only)
+    g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
     gather = jit(integrate._gather, g_integrate, True)
     g_integrate.update(pair_forces=pair_forces, pair_damping=pair_damping, gather=gather,
                        drift=jit(integrate._drift, g_integrate, True),

@@ -1,5 +1,6 @@
 """Python-facing DEM simulation of discs in a deforming periodic cell (arrays in, arrays out)."""
 import dataclasses
+import math
 import os
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -120,7 +121,7 @@ class Simulation:
             # unwrapped shift T = S - img_j + img_i; the wrap on entry cancels out
             T = np.asarray(contacts["shift"], np.int64).reshape(-1, 2) - img0[cj] + img0[ci]
             S = np.asarray(contacts["shift"], np.int64).reshape(-1, 2)
-            hist = (ci, cj, T, _spring_along_tangent(contacts["spring"], x[cj] + S @ H.T - x[ci]))
+            hist = (ci, cj, T, _spring_along_tangent(contacts["spring"], len(ci), lambda: x[cj] + S @ H.T - x[ci]))
         self._setup(s, img0 + wr, radii, H, velocities, spins, cell_rate, hist, None, density, thickness,
                     law, dt, skin, track_energy)
 
@@ -268,7 +269,8 @@ class Simulation:
             nl = self._nl
             k = nl.n_pairs
             if self._law.kt > 0:
-                self._energy[E_FRICTION] += float(np.sum(nl.spring[:k] ** 2)) / (2.0 * self._law.kt)
+                # fsum: correctly rounded, so the open pairs' zeros (which depend on the skin) change nothing
+                self._energy[E_FRICTION] += math.fsum((nl.spring[:k] ** 2).tolist()) / (2.0 * self._law.kt)
             nl.spring[:] = 0.0
         self._law = law
         self._law_arr = law.as_array()
@@ -529,8 +531,10 @@ class Simulation:
         cj = np.asarray(state["contact_j"], np.int64)
         T = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2) - img[cj] + img[ci]
         S = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2)
-        x = np.asarray(state["positions"], np.float64).reshape(-1, 2)
-        hist = (ci, cj, T, _spring_along_tangent(state["contact_spring"], x[cj] + S @ np.asarray(state["cell"]).T - x[ci]))
+        red = np.asarray(state["reduced"], np.float64).reshape(-1, 2)
+        H = np.asarray(state["cell"], np.float64).reshape(2, 2)
+        hist = (ci, cj, T, _spring_along_tangent(state["contact_spring"], len(ci),
+                                                 lambda: (red[cj] - red[ci] + S) @ H.T))
         self._setup(np.array(state["reduced"], np.float64), img.copy(), state["radii"], np.array(state["cell"]),
                     state["velocities"], state["spins"], state["cell_rate"], hist, state["contact_moment"],
                     density, thickness, law, dt, skin, track_energy)
@@ -548,14 +552,17 @@ class Simulation:
         return self
 
 
-def _spring_along_tangent(spring, branch):
-    """Tangential springs (K,) N along t = (-n_y, n_x), n = branch / |branch| (K, 2): a (K,) input as given, a
-    (K, 2) force vector by its component along t (exact for a vector along t, up to rounding)."""
+def _spring_along_tangent(spring, n_contacts, branch):
+    """Tangential springs (K,) N along t = (-n_y, n_x), n = b / |b|: a (K,) input as given, a (K, 2) force
+    vector by its component along t (exact for a vector along t, up to rounding). branch() gives the (K, 2)
+    branch vectors b (m); it is called only for vector input."""
     sp = np.asarray(spring, np.float64)
-    if sp.ndim == 1:
+    if sp.shape == (n_contacts,):
         return sp.copy()
-    sp = sp.reshape(-1, 2)
-    b = np.asarray(branch, np.float64).reshape(-1, 2)
+    if sp.shape != (n_contacts, 2):
+        raise ValueError(f"contact springs have shape {sp.shape}; give one per contact: ({n_contacts},) N, the "
+                         f"tangential force on j along t = (-n_y, n_x), or ({n_contacts}, 2) N, that force as a vector")
+    b = np.asarray(branch(), np.float64).reshape(-1, 2)
     d = np.hypot(b[:, 0], b[:, 1])
     d = np.where(d > 0, d, 1.0)  # coincident discs are refused later, with their indices
     return (sp[:, 1] * b[:, 0] - sp[:, 0] * b[:, 1]) / d

@@ -78,3 +78,22 @@ def test_rattlers_removed_iteratively():
     assert m["n_contacts"] == 3 * 36 - 6
     assert m["coordination_no_rattlers"] == pytest.approx(2 * (3 * 36 - 6) / 35)
     assert m["coordination"] == pytest.approx(2 * (3 * 36 - 6) / 36)
+
+
+class TestSpringInput:
+    """Springs given as (K, 2) force vectors are read by their component along t = (-n_y, n_x)."""
+
+    def test_vector_along_t_gives_its_signed_length_and_along_n_gives_zero(self):
+        from pipeline.dem.simulation import _spring_along_tangent
+        b = np.array([[3.0, 4.0], [0.0, -2.0]])  # branches; n = b / |b|
+        n = b / np.linalg.norm(b, axis=1)[:, None]
+        t = np.stack([-n[:, 1], n[:, 0]], 1)
+        s = np.array([7.0, -5.0])
+        np.testing.assert_allclose(_spring_along_tangent(s[:, None] * t, 2, lambda: b), s, rtol=1e-15)
+        np.testing.assert_allclose(_spring_along_tangent(s[:, None] * n, 2, lambda: b), 0.0, atol=1e-14)
+        np.testing.assert_array_equal(_spring_along_tangent(s, 2, lambda: 1 / 0), s)  # scalars: no geometry needed
+
+    def test_wrong_shape_names_both_accepted_shapes(self):
+        from pipeline.dem.simulation import _spring_along_tangent
+        with pytest.raises(ValueError, match=r"\(3,\) N.*\(3, 2\) N"):
+            _spring_along_tangent(np.zeros(6), 3, lambda: np.zeros((3, 2)))
