@@ -15,11 +15,11 @@ from .helpers import KN, KT, RHO, THICK, assert_same_state, random_gas
 
 
 def _run(threads, friction=0.5):
-    pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
+    pos, r, H, skin = _scene("several blocks")
     assert len(r) > DISC_BLOCK
     law = ContactLaw(kn=KN, kt=KT, friction=friction, normal_damping=0.1, local_damping=0.05)
     rng = np.random.default_rng(0)
-    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=5e-5,
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=skin,
                      velocities=rng.normal(0, 0.5, (len(r), 2)))
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e6, 0.0),
                           servo_gain=1e-2, max_strain_rate=50.0)
@@ -42,7 +42,7 @@ def test_one_and_two_threads_bit_identical(monkeypatch, friction):
 def _scene(name):
     """(positions, radii, cell, skin) of a scene for the scatter/gather comparison."""
     if name == "several blocks":
-        pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs
+        pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
         return pos, r, H, 5e-5
     if name == "self images":
         # a cell narrower than the largest disc: disc 0 presses on its own image (pairs with i == j)
