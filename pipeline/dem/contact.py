@@ -14,8 +14,8 @@ For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = 
   normal force) it is set to +-cap (sliding) and the tangential dashpot is off; otherwise
   f_t = s - c_t (dv . t) (c_t = 2 beta_t sqrt(m_eff kt)), along t.
 * force on j: f = Fn n + f_t t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
-* pairs not in contact get s = 0 and force, torque = 0 (a parallel build's per-disc gather adds them: exact
-  zeros; a serial build's scatter skips them).
+* pairs not in contact get s = 0 and force, torque = 0 (a parallel build adds them to its discs: exact zeros,
+  which change no sum that starts from 0.0; a serial build's scatter skips them).
 
 Energy increments per step (track_energy; see integrate.py for the balance):
   friction: with a = old spring, trial = a - kt (dv . t) dt, cap c: (|trial| - c)(a sign(trial) + c) / (2 kt),
@@ -66,11 +66,20 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     pairs add nothing, so they do not depend on which open pairs are listed (the skin) either.
     """
     n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
-    part = np.zeros((n_blocks, N_PART))
-    first_bad = np.full(n_blocks, -1, np.int64)
+    return _pair_forces_into(
+        np.empty((n_blocks, N_PART)), np.empty(n_blocks, np.int64), npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm,
+        Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction,
+        update, track, F, tq, M, energy)
+
+
+def _pair_forces_into(part, first_bad, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
+                      delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track,
+                      F, tq, M, energy):
+    """_pair_forces with its block scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
+    ceil(N / DISC_BLOCK) (the step loop allocates them once per block of steps, not per step)."""
     if SCATTER:
         _zero_forces(F, tq)
-    for c in prange(n_blocks):
+    for c in prange(part.shape[0]):
         k0, k1 = _block_pairs(pi, npair, c)
         sums = _pair_range(
             k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -112,21 +121,26 @@ def _store_sums(sums, part, c):
 def _combine_blocks(part, first_bad, track, M, energy):
     """M and the energy counters from the block sums part (n_blocks, N_PART), added in block order; returns the
     first bad pair of the first block that has one, or -1."""
-    tot = np.zeros(N_PART)
+    m00 = m01 = m10 = m11 = e_fr = e_vn = e_vt = 0.0
     bad = -1
     for c in range(part.shape[0]):
-        for q in range(N_PART):
-            tot[q] += part[c, q]
+        m00 += part[c, 0]
+        m01 += part[c, 1]
+        m10 += part[c, 2]
+        m11 += part[c, 3]
+        e_fr += part[c, 4]
+        e_vn += part[c, 5]
+        e_vt += part[c, 6]
         if bad < 0 and first_bad[c] >= 0:
             bad = first_bad[c]
-    M[0, 0] = tot[0]
-    M[0, 1] = tot[1]
-    M[1, 0] = tot[2]
-    M[1, 1] = tot[3]
+    M[0, 0] = m00
+    M[0, 1] = m01
+    M[1, 0] = m10
+    M[1, 1] = m11
     if ENERGY and track:
-        energy[E_FRICTION] += tot[4]
-        energy[E_VISC_N] += tot[5]
-        energy[E_VISC_T] += tot[6]
+        energy[E_FRICTION] += e_fr
+        energy[E_VISC_N] += e_vn
+        energy[E_VISC_T] += e_vt
     return bad
 
 
@@ -156,19 +170,27 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     # the cell and its rate in locals: stores to the pair arrays cannot alias them
     h00, h01, h10, h11 = Hm[0, 0], Hm[0, 1], Hm[1, 0], Hm[1, 1]
     g00, g01, g10, g11 = Hdot[0, 0], Hdot[0, 1], Hdot[1, 0], Hdot[1, 1]
-    for k in range(k0, k1):
-        i = pi[k]
-        j = pj[k]
-        dx = (s[j, 0] - s[i, 0]) + (pT[k, 0] + img[j, 0] - img[i, 0])
-        dy = (s[j, 1] - s[i, 1]) + (pT[k, 1] + img[j, 1] - img[i, 1])
+    # flat views of the (n, 2) arrays, indexed 2 p and 2 p + 1: a shift instead of a multiply by a run-time
+    # stride per access, and fewer array descriptors held in registers (measured 9 % of the loop)
+    s_, img_, v_, T_, fpair_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), pT.reshape(-1), fpair.reshape(-1)
+    F_ = F.reshape(-1)
+    one = np.uint64(1)
+    # unsigned indices: numba wraps negative signed indices, which costs a shift, mask and add per access
+    for ku in range(np.uint64(k0), np.uint64(k1)):
+        k = np.uint64(ku)
+        i = np.uint64(pi[k])
+        j = np.uint64(pj[k])
+        ix, jx, kx = i + i, j + j, k + k  # x components; y at +1
+        dx = (s_[jx] - s_[ix]) + (T_[kx] + img_[jx] - img_[ix])
+        dy = (s_[jx + one] - s_[ix + one]) + (T_[kx + one] + img_[jx + one] - img_[ix + one])
         bx = h00 * dx + h01 * dy
         by = h10 * dx + h11 * dy
         rr = r[i] + r[j]
         d2 = bx * bx + by * by
         if not d2 < rr * rr:
             inc[k] = 0
-            fpair[k, 0] = 0.0  # a parallel build's gather adds every listed pair
-            fpair[k, 1] = 0.0
+            fpair_[kx] = 0.0  # a parallel build adds every listed pair
+            fpair_[kx + one] = 0.0
             tcp[k] = 0.0
             if update:
                 spring[k] = 0.0
@@ -179,7 +201,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         ny = by * inv_d
         ov = rr - dist
         if bad < 0 and ov > overlap_frac * min(r[i], r[j]):
-            bad = k
+            bad = np.int64(k)
         fel = kn * ov
         fnt = fel
         ftx = 0.0
@@ -188,8 +210,8 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
             # relative velocity of the contact points, affine part Hdot d included
             # spins enter only the tangential velocity (their part of dv . n is 0): dropped without friction
             wr = w[i] * r[i] + w[j] * r[j] if FRICTION and has_friction else 0.0
-            dvx = v[j, 0] - v[i, 0] + g00 * dx + g01 * dy + wr * ny
-            dvy = v[j, 1] - v[i, 1] + g10 * dx + g11 * dy - wr * nx
+            dvx = v_[jx] - v_[ix] + g00 * dx + g01 * dy + wr * ny
+            dvy = v_[jx + one] - v_[ix + one] + g10 * dx + g11 * dy - wr * nx
             vn = dvx * nx + dvy * ny
             if DAMPING and beta_n > 0.0:
                 fnt = fel - cdamp[k] * vn
@@ -223,8 +245,8 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
             fty = spring[k] * nx
         fx = fnt * nx + ftx
         fy = fnt * ny + fty
-        fpair[k, 0] = fx
-        fpair[k, 1] = fy
+        fpair_[kx] = fx
+        fpair_[kx + one] = fy
         tc = nx * fty - ny * ftx
         if FRICTION:
             tcp[k] = tc
@@ -237,10 +259,10 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         m11 += fy * dy
         if SCATTER:
             # i before j, pairs in key order: the gather's order (and x + (-1.0 f) == x - f)
-            F[i, 0] -= fx
-            F[i, 1] -= fy
-            F[j, 0] += fx
-            F[j, 1] += fy
+            F_[ix] -= fx
+            F_[ix + one] -= fy
+            F_[jx] += fx
+            F_[jx + one] += fy
             if FRICTION:
                 tq[i] += tc
                 tq[j] += tc

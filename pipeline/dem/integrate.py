@@ -12,10 +12,11 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
    v^{n+1/2});
 5. net force per particle, added in key order, Cundall local damping, kick
    v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
-Steps 4-5 (forces_kick): parallel builds compute all pairs, then gather per particle (no races);
-serial builds scatter each pair's force as it is computed and kick a chunk of particles as soon as the
-pairs of its block are done (a pair (i, j) has i <= j, so no later pair touches the chunk). Both add
-every particle's forces in the same order, so results are bit-identical.
+Steps 4-5 (forces_kick): serial builds scatter each pair's force as it is computed and kick a chunk of
+particles as soon as the pairs of its block are done (a pair (i, j) has i <= j, so no later pair touches
+the chunk). Parallel builds compute all pairs first; then each block, in parallel, gathers its discs' pairs
+from earlier blocks and walks its own pairs as the serial build does, writing only its own discs (no
+races), and kicks. Both add every particle's forces in the same order, so results are bit-identical.
 
 Fluctuation equations of motion m dv/dt = F (the small term -m L v of the SLLOD form is neglected,
 as in YADE's periodic cell), ds/dt = H^-1 v, so the total velocity is v + L x.
@@ -75,13 +76,12 @@ def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
             Hdot[a, a] = rate * Hm[a, a]
 
 
-def _drift(s, img, v, Hm, dt, s_ref, img_ref):
+def _drift(s, img, v, Hm, dt, s_ref, img_ref, cmax):
     """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks; returns the
     largest squared displacement (m^2) since the last rebuild (neighbours.needs_rebuild's measure; a max,
-    exact in any order), for neighbours.rebuild_due."""
+    exact in any order), for neighbours.rebuild_due. cmax (n_chunks,): scratch for the chunk maxima."""
     n = s.shape[0]
-    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
-    cmax = np.zeros(n_chunks)
+    n_chunks = cmax.shape[0]
     for c in prange(n_chunks):
         p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
         cmax[c] = _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref)
@@ -100,24 +100,28 @@ def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
     i01 = -Hm[0, 1] / det
     i10 = -Hm[1, 0] / det
     i11 = Hm[0, 0] / det
+    # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
+    s_, img_, v_, sr_, ir_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), s_ref.reshape(-1), img_ref.reshape(-1)
     m2 = 0.0
-    for p in range(p0, p1):
-        vx = v[p, 0] * dt
-        vy = v[p, 1] * dt
-        s[p, 0] += i00 * vx + i01 * vy
-        s[p, 1] += i10 * vx + i11 * vy
-        for a in range(2):
-            x = s[p, a]
-            if x < 0.0 or x >= 1.0:
-                k = np.floor(x)
-                x -= k
-                img[p, a] += np.int64(k)
-                # x - floor(x) may round to 1.0 for tiny negative x
-                if x >= 1.0:
-                    x = 0.0
-                    img[p, a] += 1
-                s[p, a] = x
-        u2 = displacement2(p, s, img, Hm, s_ref, img_ref)
+    for pu in range(np.uint64(p0), np.uint64(p1)):
+        x = np.uint64(pu) + np.uint64(pu)
+        vx = v_[x] * dt
+        vy = v_[x + np.uint64(1)] * dt
+        s_[x] += i00 * vx + i01 * vy
+        s_[x + np.uint64(1)] += i10 * vx + i11 * vy
+        for a in range(np.uint64(2)):
+            xa = x + np.uint64(a)
+            c = s_[xa]
+            if c < 0.0 or c >= 1.0:
+                k = np.floor(c)
+                c -= k
+                img_[xa] += np.int64(k)
+                # c - floor(c) may round to 1.0 for tiny negative c
+                if c >= 1.0:
+                    c = 0.0
+                    img_[xa] += 1
+                s_[xa] = c
+        u2 = displacement2(x, s_, img_, Hm, sr_, ir_)
         if u2 > m2:
             m2 = u2
     return m2
@@ -135,22 +139,26 @@ def _gather(csr_start, csr_ent, fpair, tcp, r, F, tq):
 
 
 def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
-    for p in range(p0, p1):
+    # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
+    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
+    one = np.uint64(1)
+    for pu in range(np.uint64(p0), np.uint64(p1)):
+        p = np.uint64(pu)
         fx = 0.0
         fy = 0.0
         t = 0.0
-        for e in range(csr_start[p], csr_start[p + 1]):
+        for eu in range(np.uint64(csr_start[p]), np.uint64(csr_start[p + np.uint64(1)])):
             # branch-free (the role is a coin flip for the branch predictor): open pairs hold exact zeros,
             # and x + (-1.0 * f) == x - f exactly, so the sum is the same as with branches
-            ent = csr_ent[e]
-            k = ent >> 1
+            ent = csr_ent[np.uint64(eu)]
+            k = np.uint64(ent >> 1)
             sign = np.float64(2 * (ent & 1) - 1)
-            fx += sign * fpair[k, 0]
-            fy += sign * fpair[k, 1]
+            fx += sign * fpair_[k + k]
+            fy += sign * fpair_[k + k + one]
             if FRICTION:
                 t += tcp[k]
-        F[p, 0] = fx
-        F[p, 1] = fy
+        F_[p + p] = fx
+        F_[p + p + one] = fy
         if FRICTION:
             tq[p] = -r[p] * t
 
@@ -158,16 +166,21 @@ def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
 def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
     """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1;
     returns (local-damping energy, code, particle)."""
+    # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
+    F_, v_ = F.reshape(-1), v.reshape(-1)
+    jump_rate = jump_frac / dt  # 1/s: a disc may move at most jump_frac of its radius per step
     dl = 0.0
-    for p in range(p0, p1):
-        for a in range(2):
-            f = F[p, a]
-            vo = v[p, a]
+    for pu in range(np.uint64(p0), np.uint64(p1)):
+        p = np.uint64(pu)
+        for a in range(np.uint64(2)):
+            xa = p + p + np.uint64(a)
+            f = F_[xa]
+            vo = v_[xa]
             fl = 0.0
             if DAMPING and alpha > 0.0:
                 fl = -alpha * abs(f) * np.sign(vo)
             vn = vo + (f + fl) * inv_m[p] * dt
-            v[p, a] = vn
+            v_[xa] = vn
             if ENERGY and DAMPING and track and alpha > 0.0:
                 dl -= fl * 0.5 * (vo + vn) * dt
         if FRICTION and has_friction:
@@ -180,61 +193,108 @@ def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, t
             w[p] = wn
             if ENERGY and DAMPING and track and alpha > 0.0:
                 dl -= tl * 0.5 * (wo + wn) * dt
-        if not (np.isfinite(v[p, 0]) and np.isfinite(v[p, 1]) and np.isfinite(w[p])):
-            return dl, ERR_NONFINITE, p
-        lim = jump_frac * r[p] / dt
-        if v[p, 0] * v[p, 0] + v[p, 1] * v[p, 1] > lim * lim or abs(w[p]) * r[p] > lim:
-            return dl, ERR_JUMP, p
+        vx, vy = v_[p + p], v_[p + p + np.uint64(1)]
+        if not (np.isfinite(vx) and np.isfinite(vy) and np.isfinite(w[p])):
+            return dl, ERR_NONFINITE, np.int64(p)
+        lim = r[p] * jump_rate  # the threshold only: a rounding of it cannot change a trajectory
+        if vx * vx + vy * vy > lim * lim or abs(w[p]) * r[p] > lim:
+            return dl, ERR_JUMP, np.int64(p)
     return dl, OK, -1
 
 
-def _gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, alpha, dt, has_friction, track,
-                 jump_frac, energy):
-    """gather() then kick() chunk by chunk in one parallel region (same arithmetic as the two calls)."""
-    n = F.shape[0]
-    n_chunks = (n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
-    cdl = np.zeros(n_chunks)
-    ccode = np.zeros(n_chunks, np.int64)
-    cidx = np.full(n_chunks, -1, np.int64)
-    for c in prange(n_chunks):
-        p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq)
-        cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction,
-                                                track, jump_frac)
-    for c in range(n_chunks):
+def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
+                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
+                        jump_frac, energy, part, first_bad, cdl, ccode, cidx):
+    """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
+    discs, each block's net forces in the serial scatter's order and its kick. A disc's pairs come in key
+    order: first those whose first disc lies in an earlier block (a prefix of its CSR row: _cross_gather),
+    then those of its own block, whose pairs (i in the block) are walked in key order as the serial build
+    walks them (_block_scatter, which skips the discs of later blocks: they gather those pairs themselves).
+    A block writes only its own discs, so there are no races, and every disc's sum is bit-identical to the
+    serial build's. Scratch: see _run_block. Returns (code, index)."""
+    bad = pair_forces_into(part, first_bad, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
+                           tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
+                           overlap_frac, has_friction, True, track, F, tq, M, energy)
+    if bad >= 0:
+        return ERR_OVERLAP, bad
+    n = s.shape[0]
+    n_blocks = part.shape[0]
+    for c in prange(n_blocks):
+        p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
+        _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq)
+        k0, k1 = _block_pairs(pi, npair, c)
+        _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq)
+        if FRICTION:
+            for p in range(p0, p1):
+                tq[p] = -r[p] * tq[p]
+        cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
+                                                has_friction, track, jump_frac)
+    for c in range(n_blocks):
         if ccode[c] != OK:
             return ccode[c], cidx[c]
     if ENERGY and track:
         dl = 0.0
-        for c in range(n_chunks):
+        for c in range(n_blocks):
             dl += cdl[c]
         energy[E_LOCAL] += dl
     return OK, -1
 
 
-def _forces_kick_gather(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
-                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                        jump_frac, energy):
-    """Steps 4-5 in a parallel build: pair_forces, then gather_kick. Returns (code, index)."""
-    bad = pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc,
-                      cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction,
-                      True, track, F, tq, M, energy)
-    if bad >= 0:
-        return ERR_OVERLAP, bad
-    return gather_kick(csr_start, csr_ent, fpair, tcp, r, F, tq, v, w, inv_m, inv_I, law[L_ALPHA], dt,
-                       has_friction, track, jump_frac, energy)
+def _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq):
+    """F, tq of discs p0 <= p < p1 = the sum, in key order, of their pairs whose first disc is below p0 (there
+    the disc is j, so the force is +f); torques before the -r factor."""
+    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
+    one = np.uint64(1)
+    for pu in range(np.uint64(p0), np.uint64(p1)):
+        p = np.uint64(pu)
+        fx = 0.0
+        fy = 0.0
+        t = 0.0
+        for eu in range(np.uint64(csr_start[p]), np.uint64(csr_start[p + one])):
+            k = np.uint64(csr_ent[np.uint64(eu)] >> 1)
+            if pi[k] >= p0:
+                break  # the rest of the row: pairs of this block, in key order
+            fx += fpair_[k + k]
+            fy += fpair_[k + k + one]
+            if FRICTION:
+                t += tcp[k]
+        F_[p + p] = fx
+        F_[p + p + one] = fy
+        if FRICTION:
+            tq[p] = t
+
+
+def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
+    """Add the forces of pairs k0 <= k < k1 (first discs in one block, below p1) to their discs, i before j, in
+    key order (the serial build's scatter), skipping discs j >= p1 of later blocks."""
+    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
+    one = np.uint64(1)
+    for ku in range(np.uint64(k0), np.uint64(k1)):
+        k = np.uint64(ku)
+        i = np.uint64(pi[k])
+        j = pj[k]
+        fx = fpair_[k + k]
+        fy = fpair_[k + k + one]
+        F_[i + i] -= fx
+        F_[i + i + one] -= fy
+        if FRICTION:
+            tq[i] += tcp[k]
+        if j < p1:
+            ju = np.uint64(j)
+            F_[ju + ju] += fx
+            F_[ju + ju + one] += fy
+            if FRICTION:
+                tq[ju] += tcp[k]
 
 
 def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                         jump_frac, energy):
+                         jump_frac, energy, part, first_bad, cdl, ccode, cidx):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
-    kick. Same arithmetic and order as _forces_kick_gather, and the same error precedence (any bad overlap
+    kick. Same arithmetic and order as _forces_kick_blocks, and the same error precedence (any bad overlap
     first, then the first kick error in particle order). Returns (code, index)."""
     n = s.shape[0]
-    n_blocks = (n + DISC_BLOCK - 1) // DISC_BLOCK
-    part = np.zeros((n_blocks, N_PART))
-    first_bad = np.full(n_blocks, -1, np.int64)
+    n_blocks = part.shape[0]
     _zero_forces(F, tq)
     dl = 0.0
     code = OK
@@ -273,7 +333,16 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
     advanced and must be discarded by the caller."""
     kn = law[L_KN]
-    M_old = np.empty((2, 2))  # one tiny allocation per block, not per step
+    # scratch, allocated once per block of steps (not per step): M^n for the boundary work; per block of
+    # DISC_BLOCK discs (= PARTICLE_CHUNK particles): pair sums, first bad pair, drift maximum, kick results
+    M_old = np.empty((2, 2))
+    n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
+    part = np.empty((n_blocks, N_PART))
+    first_bad = np.empty(n_blocks, np.int64)
+    cmax = np.empty(n_blocks)
+    cdl = np.empty(n_blocks)
+    ccode = np.empty(n_blocks, np.int64)
+    cidx = np.empty(n_blocks, np.int64)
     out[0] = OK
     out[2] = -1
     for step in range(n_steps):
@@ -289,7 +358,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                     M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        m2 = drift(s, img, v, Hm, dt, s_ref, img_ref)
+        m2 = drift(s, img, v, Hm, dt, s_ref, img_ref, cmax)
         if rebuild_due(m2, Hm, H_ref, skin, r_max):
             if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
                        s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
@@ -299,7 +368,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
         code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
-                              has_friction, track, jump_frac, energy)
+                              has_friction, track, jump_frac, energy, part, first_bad, cdl, ccode, cidx)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -13,7 +13,8 @@ Simulation.specialise = False uses, and tests call its kernels directly. For a s
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
 equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
 that carries the feature tag and a hash of the sources compiled into them (a change to any of those files
-gives new cache entries, so a stale inlined callee can never be loaded; old entries stay on disk).
+gives new cache entries, so a stale inlined callee can never be loaded; the first build in a process deletes
+the entries of other versions, prune_stale_cache).
 
 Which build a scene gets (Features.of_scene) follows measurement (``python -m pipeline bench
 --specialisation``, README): friction and damping are compiled out when the law does not use them, but
@@ -25,17 +26,20 @@ SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest bu
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
 workqueue on a busy machine). Both do the same arithmetic in the same order (fixed blocks, block sums
 combined in block order; a serial build scatters each pair's force into its discs as it goes, a parallel
-one gathers them per disc afterwards, in the same key order), so results are bit-identical for any thread
-count.
+one computes all pairs first, then per block gathers its discs' pairs from earlier blocks and walks its own
+pairs the same way, so every disc's forces are added in the same key order), so results are bit-identical
+for any thread count.
 """
 from __future__ import annotations
 
 import hashlib
 import pathlib
+import re
 import types
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 from numba import njit
 
 from . import contact, integrate
@@ -85,7 +89,7 @@ class Features:
 @dataclass(frozen=True)
 class Kernels:
     """One build: run_block (integrate._run_block), pair_forces, gather, pair_damping. A serial build's
-    pair_forces also sets the per-particle F and tq (its gather then recomputes the same values)."""
+    pair_forces also sets the per-particle F and tq (its gather would recompute the same values)."""
     features: Features
     run_block: object
     pair_forces: object
@@ -105,13 +109,51 @@ _ENGINE_HASH = _engine_hash()
 
 @lru_cache(maxsize=None)
 def step_kernels(features: Features) -> Kernels:
-    """The build for ``features`` (compiled lazily by numba on first call, cached on disk); one per process."""
+    """The build for ``features`` (compiled lazily by numba on first call, cached on disk); one per process.
+    The first call in a process also removes the cache entries of other versions of the sources."""
+    _prune_once()
     return build(features)
+
+
+# a build's cache entry: <module>.<function>__<feature tag>_<source hash>-<line>.py<version>.{nbi,<n>.nbc}
+_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01]_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
+
+
+def cache_dirs() -> list[pathlib.Path]:
+    """Where numba keeps this engine's cache: the __pycache__ beside the sources, and the mirror of their
+    folder under NUMBA_CACHE_DIR when that is set."""
+    here = pathlib.Path(__file__).resolve().parent
+    dirs = [here / "__pycache__"]
+    if numba.config.CACHE_DIR:
+        dirs.append(pathlib.Path(numba.config.CACHE_DIR) / here.relative_to(here.anchor))
+    return [d for d in dirs if d.is_dir()]
+
+
+def prune_stale_cache() -> int:
+    """Delete the cache entries of builds made from other versions of the engine's sources (their names carry
+    another source hash; numba would never load them again, and every engine edit leaves a set of about
+    10 MB behind). Entries of the current sources, and numba's own entries, are kept. Returns the count."""
+    removed = 0
+    for d in cache_dirs():
+        for f in d.iterdir():
+            m = _ENTRY.search(f.name)
+            if m and m.group(1) != _ENGINE_HASH:
+                try:
+                    f.unlink()
+                    removed += 1
+                except OSError:  # read-only cache or removed by another process meanwhile: not ours to fix
+                    pass
+    return removed
+
+
+@lru_cache(maxsize=None)
+def _prune_once() -> int:
+    return prune_stale_cache()
 
 
 def build(features: Features, *, cache: bool = True) -> Kernels:
     """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
-    # serial builds scatter forces in the pair loop (no gather pass); parallel ones gather (no races)
+    # serial builds scatter forces in the pair loop; parallel ones scatter per block after it (no races)
     flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy,
              "SCATTER": not features.parallel}
     tag = f"{features.tag}_{_ENGINE_HASH}"
@@ -130,7 +172,9 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
     for name in ("_pair_range", "_zero_forces", "_block_pairs", "_store_sums", "_combine_blocks"):
         g_contact[name] = g_integrate[name] = jit(getattr(contact, name), g_contact)
-    pair_forces = jit(contact._pair_forces, g_contact, True)
+    pair_forces_into = jit(contact._pair_forces_into, g_contact, True)
+    g_contact["_pair_forces_into"] = pair_forces_into
+    pair_forces = jit(contact._pair_forces, g_contact)  # allocates its scratch, then pair_forces_into
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
     g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
     g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
@@ -138,10 +182,11 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     # carries the hash of every source file (numba's own cache check looks at the caller's file only)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
     gather = jit(integrate._gather, g_integrate, True)
-    g_integrate.update(pair_forces=pair_forces, pair_damping=pair_damping, gather=gather,
-                       drift=jit(integrate._drift, g_integrate, True),
-                       gather_kick=jit(integrate._gather_kick, g_integrate, True))
-    fk = integrate._forces_kick_gather if features.parallel else integrate._forces_kick_scatter
-    g_integrate["forces_kick"] = jit(fk, g_integrate)
+    g_integrate.update(pair_forces_into=pair_forces_into, pair_damping=pair_damping, gather=gather,
+                       drift=jit(integrate._drift, g_integrate, True))
+    g_integrate["_cross_gather"] = jit(integrate._cross_gather, g_integrate)
+    g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
+    fk = integrate._forces_kick_blocks if features.parallel else integrate._forces_kick_scatter
+    g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)
     return Kernels(features, run_block, pair_forces, gather, pair_damping)

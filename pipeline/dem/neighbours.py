@@ -169,19 +169,22 @@ def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
 @njit(cache=True)
 def max_displacement2(p0, p1, s, img, H, s_ref, img_ref):
     """Largest squared Cartesian displacement (m^2, current cell H) of particles p0..p1-1 since the rebuild."""
+    s_, img_, sr_, ir_ = s.reshape(-1), img.reshape(-1), s_ref.reshape(-1), img_ref.reshape(-1)
     m2 = 0.0
-    for p in range(p0, p1):
-        u2 = displacement2(p, s, img, H, s_ref, img_ref)
+    for p in range(np.uint64(p0), np.uint64(p1)):
+        u2 = displacement2(np.uint64(p) + np.uint64(p), s_, img_, H, sr_, ir_)
         if u2 > m2:
             m2 = u2
     return m2
 
 
 @njit(cache=True, inline="always")
-def displacement2(p, s, img, H, s_ref, img_ref):
-    """Squared Cartesian displacement (m^2, current cell H) of particle p since the rebuild."""
-    dx = (s[p, 0] - s_ref[p, 0]) + (img[p, 0] - img_ref[p, 0])
-    dy = (s[p, 1] - s_ref[p, 1]) + (img[p, 1] - img_ref[p, 1])
+def displacement2(x, s_, img_, H, s_ref_, img_ref_):
+    """Squared Cartesian displacement (m^2, current cell H) of a particle since the rebuild; s_, img_, s_ref_,
+    img_ref_ are flat (2 N,) views of the (N, 2) arrays, x = 2 p (unsigned) the particle's x entry."""
+    y = x + np.uint64(1)
+    dx = (s_[x] - s_ref_[x]) + (img_[x] - img_ref_[x])
+    dy = (s_[y] - s_ref_[y]) + (img_[y] - img_ref_[y])
     ux = H[0, 0] * dx + H[0, 1] * dy
     uy = H[1, 0] * dx + H[1, 1] * dy
     return ux * ux + uy * uy

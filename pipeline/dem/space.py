@@ -16,8 +16,8 @@ from numba import njit
 
 
 def to_reduced(x, H):
-    """Cartesian positions x (N, 2) m -> reduced s (N, 2): s = H^-1 x."""
-    return np.linalg.solve(H, np.asarray(x, dtype=np.float64).T).T
+    """Cartesian positions x (N, 2) m -> reduced s (N, 2), C-contiguous (the kernels' layout): s = H^-1 x."""
+    return np.ascontiguousarray(np.linalg.solve(H, np.asarray(x, dtype=np.float64).T).T)
 
 
 def to_cartesian(s, H):

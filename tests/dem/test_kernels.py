@@ -1,5 +1,7 @@
 """Kernel builds specialised to a scene (kernels.py) against the general build: same results on scenes
 both can run, and the specialised build really lacks the code of the features it leaves out."""
+import re
+
 import numpy as np
 import pytest
 
@@ -105,6 +107,16 @@ class TestSpecialisedEqualsGeneral:
         assert min(m["viscous_dissipation_normal"], m["local_damping_dissipation"]) > 0.05 * exchanged
 
 
+
+def _native_lines(asm, name):
+    """Lines of machine code of the native (not the Python-wrapper) function ``name`` in a dispatcher's
+    inspect_asm() (linked callees included): its body from its label to its end marker."""
+    sizes = [len(m.group(1).splitlines()) for text in asm.values()
+             for m in re.finditer(r"^_ZN8pipeline3dem\S*%s\S*:\n(.*?)^\.Lfunc_end" % name, text, re.M | re.S)]
+    assert len(sizes) == 1, f"expected one native {name} in the assembly, found {len(sizes)}"
+    return sizes[0]
+
+
 class TestCodeIsLeftOut:
     """The left-out features have no code: their outputs are never written, and the machine code is smaller."""
 
@@ -129,8 +141,8 @@ class TestCodeIsLeftOut:
         sim.set_law(UNDAMPED)
         assert np.all(sim._cdamp[:sim._nl.n_pairs] == 0.0)
 
-    # measured: friction -31 %, damping -2.2 %, energy -2.3 % of the pair loop's instructions
-    @pytest.mark.parametrize("off,most", [("friction", 0.8), ("damping", 1.0), ("energy", 1.0)])
+    # measured: friction -18 %, damping -11 %, energy -7 % of the contact law's native code (_pair_range)
+    @pytest.mark.parametrize("off,most", [("friction", 0.9), ("damping", 1.0), ("energy", 1.0)])
     def test_smaller_machine_code(self, off, most):
         pos, r, H = hex_scene(6, n_rows=6)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
@@ -139,7 +151,23 @@ class TestCodeIsLeftOut:
             k = build(f, cache=False)  # cached code cannot be inspected
             sim.kernels = lambda: k
             sim._static_forces_now()  # compiles k.pair_forces on the scene's arguments
-            asm = k.pair_forces.inspect_asm()  # the pair loop with the contact law linked in
-            sizes[f.tag] = sum(len(a.splitlines()) for a in asm.values())
+            sizes[f.tag] = _native_lines(k.pair_forces.inspect_asm(), "_pair_range")
         general, spec = sizes.values()
         assert spec < most * general, sizes
+
+
+class TestCachePrune:
+    def test_removes_only_other_source_versions(self, tmp_path, monkeypatch):
+        current, other = kernels._ENGINE_HASH, "0123456789"
+        assert current != other
+        names = [f"integrate._run_block__F1D1E1P0_{current}-261.py311.nbi",
+                 f"integrate._run_block__F1D1E1P0_{current}-261.py311.1.nbc",
+                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.nbi",
+                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.2.nbc",
+                 "neighbours.rebuild-318.py311.nbi",  # numba's own entry (no build tag): numba manages it
+                 f"notes_{other}.txt"]
+        for n in names:
+            (tmp_path / n).write_bytes(b"x")
+        monkeypatch.setattr(kernels, "cache_dirs", lambda: [tmp_path])
+        assert kernels.prune_stale_cache() == 2
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:2] + names[4:])

@@ -1,6 +1,7 @@
-"""Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, and the serial
-build's scatter adds each disc's forces in the parallel gather's order, so 1 and 2 numba threads give
-bit-identical states (scene large enough for several disc blocks)."""
+"""Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, and both builds add
+each disc's forces in key order (the serial build scatters them in its pair pass; the parallel build
+gathers a disc's pairs from earlier blocks, then walks its own block's pairs the same way), so 1 and 2
+numba threads give bit-identical states (scene large enough for several disc blocks)."""
 import numba
 import numpy as np
 import pytest
@@ -40,7 +41,7 @@ def test_one_and_two_threads_bit_identical(monkeypatch, friction):
 
 
 def _scene(name):
-    """(positions, radii, cell, skin) of a scene for the scatter/gather comparison."""
+    """(positions, radii, cell, skin) of a scene for the serial/parallel comparison."""
     if name == "several blocks":
         pos, r, H = hex_scene(40, n_rows=40, seed=3)  # 1600 discs, ~4800 pairs
         return pos, r, H, 5e-5
@@ -54,9 +55,10 @@ def _scene(name):
 
 
 @pytest.mark.parametrize("name", ["several blocks", "self images", "no pairs"])
-def test_serial_scatter_equals_parallel_gather(name):
-    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build gathers
-    per disc afterwards. Run directly (no second thread needed), they give bit-identical states."""
+def test_serial_scatter_equals_parallel_blocks(name):
+    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build computes
+    all pairs, then per block gathers the pairs of earlier blocks and walks its own. Run directly (no second
+    thread needed), they give bit-identical states."""
     pos, r, H, skin = _scene(name)
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
@@ -74,6 +76,9 @@ def test_serial_scatter_equals_parallel_gather(name):
         assert np.any(serial._nl.i[:serial._nl.n_pairs] == serial._nl.j[:serial._nl.n_pairs])
     if name == "no pairs":
         assert serial._nl.n_pairs == 0
+    if name == "several blocks":  # pairs reaching into a later block: the parallel build's cross gather
+        nl = serial._nl
+        assert np.any(nl.i[:nl.n_pairs] // DISC_BLOCK != nl.j[:nl.n_pairs] // DISC_BLOCK)
     st_s, st_p = serial.state(), parallel.state()
     for key in st_s:
         np.testing.assert_array_equal(st_s[key], st_p[key], err_msg=key)
