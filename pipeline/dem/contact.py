@@ -43,7 +43,7 @@ OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
-SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as the gather)
+SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as _assemble)
 
 
 def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -57,7 +57,7 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     normal dashpot coefficient of each pair (pair_damping, kept with the list);
     M (2, 2) N*1 = sum_c f (x) d (reduced contact moment; V sigma = M H^T).
     SCATTER builds (serial) also set F (N, 2) N and tq (N,) N m, the net force and torque per disc, equal bit
-    for bit to integrate.gather's (each disc's pairs are added in key order, starting from 0.0); else untouched.
+    for bit to integrate._assemble's (each disc's pairs are added in key order, starting from 0.0); else untouched.
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
@@ -258,7 +258,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
         m10 += fy * dx
         m11 += fy * dy
         if SCATTER:
-            # i before j, pairs in key order: the gather's order (and x + (-1.0 f) == x - f)
+            # i before j, pairs in key order: integrate._block_forces's order
             F_[ix] -= fx
             F_[ix + one] -= fy
             F_[jx] += fx

@@ -127,42 +127,6 @@ def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
     return m2
 
 
-def _gather(csr_start, csr_ent, fpair, tcp, r, F, tq):
-    """Net contact force F (N, 2) and torque tq (N,) per particle: a gather over its pairs in key order.
-    Entry e = 2 k + role (role 1: particle is j, force +f_k; role 0: particle is i, force -f_k); pairs
-    not in contact contribute their zero force (contact.pair_forces writes it).
-    Parallel over particle chunks (each particle writes only its own entries: no races)."""
-    n = F.shape[0]
-    for c in prange((n + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK):
-        _gather_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), csr_start, csr_ent, fpair, tcp,
-                      r, F, tq)
-
-
-def _gather_range(p0, p1, csr_start, csr_ent, fpair, tcp, r, F, tq):
-    # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
-    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
-    one = np.uint64(1)
-    for pu in range(np.uint64(p0), np.uint64(p1)):
-        p = np.uint64(pu)
-        fx = 0.0
-        fy = 0.0
-        t = 0.0
-        for eu in range(np.uint64(csr_start[p]), np.uint64(csr_start[p + np.uint64(1)])):
-            # branch-free (the role is a coin flip for the branch predictor): open pairs hold exact zeros,
-            # and x + (-1.0 * f) == x - f exactly, so the sum is the same as with branches
-            ent = csr_ent[np.uint64(eu)]
-            k = np.uint64(ent >> 1)
-            sign = np.float64(2 * (ent & 1) - 1)
-            fx += sign * fpair_[k + k]
-            fy += sign * fpair_[k + k + one]
-            if FRICTION:
-                t += tcp[k]
-        F_[p + p] = fx
-        F_[p + p + one] = fy
-        if FRICTION:
-            tq[p] = -r[p] * t
-
-
 def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
     """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1;
     returns (local-damping energy, code, particle)."""
@@ -206,27 +170,15 @@ def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hd
                         inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
                         jump_frac, energy, part, first_bad, cdl, ccode, cidx):
     """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
-    discs, each block's net forces in the serial scatter's order and its kick. A disc's pairs come in key
-    order: first those whose first disc lies in an earlier block (a prefix of its CSR row: _cross_gather),
-    then those of its own block, whose pairs (i in the block) are walked in key order as the serial build
-    walks them (_block_scatter, which skips the discs of later blocks: they gather those pairs themselves).
-    A block writes only its own discs, so there are no races, and every disc's sum is bit-identical to the
-    serial build's. Scratch: see _run_block. Returns (code, index)."""
+    discs, each block's net forces (_block_forces) and its kick. Scratch: see _run_block. Returns (code, index)."""
     bad = pair_forces_into(part, first_bad, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                            tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
                            overlap_frac, has_friction, True, track, F, tq, M, energy)
     if bad >= 0:
         return ERR_OVERLAP, bad
-    n = s.shape[0]
-    n_blocks = part.shape[0]
+    n_blocks = cdl.shape[0]
     for c in prange(n_blocks):
-        p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
-        _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq)
-        k0, k1 = _block_pairs(pi, npair, c)
-        _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq)
-        if FRICTION:
-            for p in range(p0, p1):
-                tq[p] = -r[p] * tq[p]
+        p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq)
         cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
                                                 has_friction, track, jump_frac)
     for c in range(n_blocks):
@@ -240,9 +192,34 @@ def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hd
     return OK, -1
 
 
+def _assemble(npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
+    """Net contact force F (N, 2) N and torque tq (N,) N m of every disc from the pair outputs fpair, tcp
+    (contact.pair_forces), in parallel over blocks of DISC_BLOCK discs (_block_forces)."""
+    for c in prange((F.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK):
+        _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq)
+
+
+def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
+    """F, tq of the discs p0 <= p < p1 of block c, added in the serial scatter's order; returns (p0, p1).
+    A disc's pairs come in key order: first those whose first disc lies in an earlier block (a prefix of its
+    CSR row: _cross_gather), then those of its own block, whose pairs are walked in key order as the serial
+    build walks them (_block_scatter, skipping the discs of later blocks: they gather those pairs
+    themselves). The block writes only its own discs, so blocks can run in parallel, and every disc's sum is
+    bit-identical to the serial build's."""
+    p0, p1 = c * DISC_BLOCK, min(F.shape[0], (c + 1) * DISC_BLOCK)
+    _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq)
+    k0, k1 = _block_pairs(pi, npair, c)
+    _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq)
+    if FRICTION:
+        for p in range(p0, p1):
+            tq[p] = -r[p] * tq[p]
+    return p0, p1
+
+
 def _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq):
     """F, tq of discs p0 <= p < p1 = the sum, in key order, of their pairs whose first disc is below p0 (there
-    the disc is j, so the force is +f); torques before the -r factor."""
+    the disc is j, so the force is +f); torques before the -r factor. CSR entry e = 2 k + role (role 1: the
+    disc is j of pair k), rows in key order (neighbours.rebuild)."""
     fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
     one = np.uint64(1)
     for pu in range(np.uint64(p0), np.uint64(p1)):

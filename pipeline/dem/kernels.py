@@ -88,12 +88,13 @@ class Features:
 
 @dataclass(frozen=True)
 class Kernels:
-    """One build: run_block (integrate._run_block), pair_forces, gather, pair_damping. A serial build's
-    pair_forces also sets the per-particle F and tq (its gather would recompute the same values)."""
+    """One build: run_block (integrate._run_block), pair_forces, assemble (integrate._assemble: per-disc F, tq
+    from the pair outputs), pair_damping. A serial build's pair_forces also sets F and tq (assemble would
+    recompute the same values)."""
     features: Features
     run_block: object
     pair_forces: object
-    gather: object
+    assemble: object
     pair_damping: object
 
 
@@ -176,17 +177,17 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     g_contact["_pair_forces_into"] = pair_forces_into
     pair_forces = jit(contact._pair_forces, g_contact)  # allocates its scratch, then pair_forces_into
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
-    g_integrate["_gather_range"] = jit(integrate._gather_range, g_integrate)
     g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
     # compiled here, not as a shared @njit: it inlines neighbours.displacement2, and only a build's cache name
     # carries the hash of every source file (numba's own cache check looks at the caller's file only)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
-    gather = jit(integrate._gather, g_integrate, True)
-    g_integrate.update(pair_forces_into=pair_forces_into, pair_damping=pair_damping, gather=gather,
-                       drift=jit(integrate._drift, g_integrate, True))
     g_integrate["_cross_gather"] = jit(integrate._cross_gather, g_integrate)
     g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
+    g_integrate["_block_forces"] = jit(integrate._block_forces, g_integrate)
+    assemble = jit(integrate._assemble, g_integrate, True)
+    g_integrate.update(pair_forces_into=pair_forces_into, pair_damping=pair_damping,
+                       drift=jit(integrate._drift, g_integrate, True))
     fk = integrate._forces_kick_blocks if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)
-    return Kernels(features, run_block, pair_forces, gather, pair_damping)
+    return Kernels(features, run_block, pair_forces, assemble, pair_damping)

@@ -145,7 +145,7 @@ def test_contact_power_matches_particle_power():
                 inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
     _eval(s, img, v, w, r, H, nl, work, law, 1e-6)
     F, tq = np.zeros((n, 2)), np.zeros(n)
-    GENERAL.gather(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
+    GENERAL.assemble(nl.meta[0], nl.i, nl.j, nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     p_part = np.sum(F * v) + np.sum(tq * w)
     p_cont = 0.0
     for c in np.nonzero(work["inc"][:k])[0]:
