@@ -316,7 +316,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
     part = np.empty((n_blocks, N_PART))
     first_bad = np.empty(n_blocks, np.int64)
-    cmax = np.empty(n_blocks)
+    cmax = np.empty((s.shape[0] + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK)  # drift chunks
     cdl = np.empty(n_blocks)
     ccode = np.empty(n_blocks, np.int64)
     cidx = np.empty(n_blocks, np.int64)

@@ -19,8 +19,9 @@ the entries of other versions, prune_stale_cache).
 Which build a scene gets (Features.of_scene) follows measurement (``python -m pipeline bench
 --specialisation``, README): friction and damping are compiled out when the law does not use them, but
 the energy counters stay compiled in (skipped at run time when a run does not track energy), because the
-build without them measured 9-23 % slower in the pair loop although its code is smaller (not understood;
-SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest build regardless.
+build without them saved nothing measurable (and with the previous engine it was 26-29 % slower, which was
+never understood; SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest build
+regardless.
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
@@ -33,6 +34,7 @@ for any thread count.
 from __future__ import annotations
 
 import hashlib
+import os
 import pathlib
 import re
 import types
@@ -121,24 +123,30 @@ _ENTRY = re.compile(r"__F[01]D[01]E[01]P[01]_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\
 
 
 def cache_dirs() -> list[pathlib.Path]:
-    """Where numba keeps this engine's cache: the __pycache__ beside the sources, and the mirror of their
-    folder under NUMBA_CACHE_DIR when that is set."""
-    here = pathlib.Path(__file__).resolve().parent
-    dirs = [here / "__pycache__"]
+    """Where numba keeps this engine's cache: the __pycache__ beside the sources, and, when NUMBA_CACHE_DIR is
+    set, numba's folder for them under it (numba names it after the source folder and a hash of its path)."""
+    here = os.path.abspath(contact.__file__)
+    dirs = [pathlib.Path(os.path.dirname(here)) / "__pycache__"]
     if numba.config.CACHE_DIR:
-        dirs.append(pathlib.Path(numba.config.CACHE_DIR) / here.relative_to(here.anchor))
+        from numba.core.caching import UserProvidedCacheLocator
+        dirs.append(pathlib.Path(numba.config.CACHE_DIR) / UserProvidedCacheLocator.get_suitable_cache_subpath(here))
     return [d for d in dirs if d.is_dir()]
 
 
 def prune_stale_cache() -> int:
     """Delete the cache entries of builds made from other versions of the engine's sources (their names carry
     another source hash; numba would never load them again, and every engine edit leaves a set of about
-    10 MB behind). Entries of the current sources, and numba's own entries, are kept. Returns the count."""
+    10 MB behind). Entries of the current sources, and numba's own entries, are kept. Two versions of the
+    sources run in turn from one folder (an A/B timing that switches commits) delete each other's entries,
+    so each recompiles. Returns the count."""
     removed = 0
     for d in cache_dirs():
-        for f in d.iterdir():
-            m = _ENTRY.search(f.name)
-            if m and m.group(1) != _ENGINE_HASH:
+        try:
+            names = [f for f in d.iterdir() if _ENTRY.search(f.name)]
+        except OSError:  # the folder went away or cannot be read: nothing to prune there
+            continue
+        for f in names:
+            if _ENTRY.search(f.name).group(1) != _ENGINE_HASH:
                 try:
                     f.unlink()
                     removed += 1

@@ -9,7 +9,8 @@ The wrapped-coordinate image shift of the docs (b = x_j + H S - x_i) is S = T + 
 Pairs are kept sorted by the key (i, j, T) (equivalently (i, j, S): the two differ by a constant
 per (i, j)), so the order in which contact forces are summed is independent of when the list was
 rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in key order
-(entry e = 2 k + role, role 1 when the particle is j), used for a race-free gather of forces.
+(entry e = 2 k + role, role 1 when the particle is j): a parallel build sums each disc's pairs from
+earlier disc blocks from it (a prefix of the row), and measure.contact_stats reads it.
 
 Rebuild criterion (checked every step in the step loop, see :func:`needs_rebuild`): a pair outside
 the list had |b_ref| >= R + skin (R = r_i + r_j <= 2 r_max); after fluctuation displacements u
@@ -162,13 +163,14 @@ def update(nl, s, img, radii, H):
 @njit(cache=True)
 def needs_rebuild(s, img, H, s_ref, img_ref, H_ref, skin, r_max):
     """True when the accumulated fluctuation + affine displacement since the last rebuild could
-    close the skin (see module docstring). s, img (N, 2); H, H_ref (2, 2)."""
+    close the skin (see module docstring). s, img, s_ref, img_ref (N, 2) C-contiguous; H, H_ref (2, 2)."""
     return rebuild_due(max_displacement2(0, s.shape[0], s, img, H, s_ref, img_ref), H, H_ref, skin, r_max)
 
 
 @njit(cache=True)
 def max_displacement2(p0, p1, s, img, H, s_ref, img_ref):
-    """Largest squared Cartesian displacement (m^2, current cell H) of particles p0..p1-1 since the rebuild."""
+    """Largest squared Cartesian displacement (m^2, current cell H) of particles p0..p1-1 since the rebuild;
+    s, img, s_ref, img_ref (N, 2) C-contiguous (read through flat views)."""
     s_, img_, sr_, ir_ = s.reshape(-1), img.reshape(-1), s_ref.reshape(-1), img_ref.reshape(-1)
     m2 = 0.0
     for p in range(np.uint64(p0), np.uint64(p1)):
@@ -351,7 +353,7 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
         if a < m and old_i[a] == pi[k] and old_j[a] == pj[k] and old_T[a, 0] == pT[k, 0] and old_T[a, 1] == pT[k, 1]:
             spring[k] = old_sp[a]
             a += 1
-    # CSR of pairs per particle, in key order (gather order)
+    # CSR of pairs per particle, in key order
     n_part = s.shape[0]
     for p in range(n_part + 1):
         csr_start[p] = 0

@@ -142,7 +142,9 @@ class Simulation:
         self._inv_I = 1.0 / self._I
         self._s = np.ascontiguousarray(s, dtype=np.float64)
         self._img = np.ascontiguousarray(img, dtype=np.int64)
-        self._v = np.zeros((n, 2)) if velocities is None else np.array(velocities, np.float64).reshape(n, 2)
+        # C-contiguous copies: the kernels index flat views of the (n, 2) arrays
+        self._v = np.zeros((n, 2)) if velocities is None else np.ascontiguousarray(
+            np.array(velocities, np.float64).reshape(n, 2))
         self._w = np.zeros(n) if spins is None else np.array(spins, np.float64).reshape(n)
         self._H = np.ascontiguousarray(H, dtype=np.float64)
         self._Hdot = np.zeros((2, 2)) if cell_rate is None else np.array(cell_rate, np.float64).reshape(2, 2)

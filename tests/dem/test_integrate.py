@@ -109,6 +109,21 @@ def test_determinism(packing):
     _assert_same_state(a.state(), b.state())
 
 
+def test_inputs_in_any_memory_order(packing):
+    """Fortran-ordered or strided inputs (e.g. np.vstack([vx, vy]).T) give the same run as C-ordered ones:
+    the kernels read flat views of C-contiguous copies."""
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(2.5e6, 0.0))
+    st = _with_velocities(packing, 0.05)
+    odd = dict(st, velocities=np.asfortranarray(st["velocities"]), positions=np.asfortranarray(st["positions"]),
+               spins=np.repeat(st["spins"], 2)[::2])
+    assert not odd["velocities"].flags.c_contiguous and not odd["spins"].flags.c_contiguous
+    a, b = _sim(st, law), _sim(odd, law)
+    a.run(300, ctrl, record_every=300)
+    b.run(300, ctrl, record_every=300)
+    _assert_same_state(a.state(), b.state())
+
+
 def _assert_same_state(sa, sb):
     assert set(sa) == set(sb)
     for k in sa:

@@ -171,3 +171,14 @@ class TestCachePrune:
         monkeypatch.setattr(kernels, "cache_dirs", lambda: [tmp_path])
         assert kernels.prune_stale_cache() == 2
         assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:2] + names[4:])
+
+    def test_finds_numbas_folder_under_numba_cache_dir(self, tmp_path, monkeypatch):
+        from numba.core.caching import UserProvidedCacheLocator
+        import numba
+        import os
+        from pipeline.dem import contact
+        monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+        sub = tmp_path / UserProvidedCacheLocator.get_suitable_cache_subpath(os.path.abspath(contact.__file__))
+        assert sub not in kernels.cache_dirs()  # not there yet: nothing to prune
+        sub.mkdir()
+        assert sub in kernels.cache_dirs()
