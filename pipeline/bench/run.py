@@ -5,7 +5,8 @@ Scene (the paper's grading and contact law, configs/paper.yaml unless --config):
   * N = 4000 k^2 (16000, 64000, 256000, ...): that 4000-disc packing tiled k x k periodically
     (:func:`tile_state`: the same periodic medium, contacts and tangential springs copied);
   * any other N (e.g. 1000): packed and consolidated at N with the project's packing and
-    consolidation stages (slow: minutes), cached in ~/.cache/dem-bench/ ($XDG_CACHE_HOME) for later runs.
+    consolidation stages (slow: minutes), cached in ~/.cache/dem-bench/ ($XDG_CACHE_HOME) for later runs,
+    under a name that carries a hash of the config and of those stages' code (a change makes a new one).
 Particles are then renumbered along a Morton curve (:func:`pipeline.dem.space.spatial_order`) so
 that neighbours are close in memory (``--no-sort`` keeps the stage's order).
 
@@ -17,6 +18,7 @@ arrays (``engine_bytes``).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import resource
@@ -101,10 +103,20 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dem-bench"
 
 
+def _packing_fingerprint(cfg) -> str:
+    """10 hex digits naming a cached packing: the config and the code of the stages that make it (so an engine
+    or stage change, or another config of the same name, builds a new one instead of reading a stale one)."""
+    from pipeline.graph import code_hashes
+    from stages import STAGES
+    code = {s.name: code_hashes(s) for s in STAGES if s.name in ("packing", "consolidation")}
+    blob = json.dumps({"config": cfg.model_dump(mode="json"), "code": code}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:10]
+
+
 def _consolidated_state(cfg, n: int, packing: str | None, log):
     """(state dict, how) of a consolidated packing whose size divides n as N0 k^2 (see module docstring)."""
     path = Path(packing) if packing else ROOT / "results" / cfg.name / "consolidation.nc"
-    cached = _cache_dir() / f"{cfg.name}_consolidation_{n}.nc"
+    cached = _cache_dir() / f"{cfg.name}_consolidation_{n}_{_packing_fingerprint(cfg)}.nc"
     for src in (path, cached):
         if src.exists():
             st = _state_from_dataset(src)

@@ -1,13 +1,17 @@
-"""The bench command's scene helpers: periodic tiling of a state and the Morton renumbering."""
+"""The bench command's scene helpers: periodic tiling of a state, the Morton renumbering and the name of
+the cached packing."""
 import argparse
 
 import numpy as np
 
-from pipeline.bench import add_arguments
+from pipeline import graph
+from pipeline.bench import add_arguments, run
 from pipeline.bench.run import permute_scene, tile_state
 from pipeline.bench.scene import hex_scene
+from pipeline.config import load_config
 from pipeline.dem import ContactLaw, Simulation
 from pipeline.dem.space import spatial_order
+from pipeline.graph import REPO_ROOT
 
 LAW = ContactLaw(kn=2.5e8, kt=6.25e7, friction=0.5, normal_damping=0.1)
 KW = dict(density=2000.0, thickness=1.0, law=LAW, dt=1e-6)
@@ -55,3 +59,15 @@ def test_arguments():
     add_arguments(p)
     a = p.parse_args(["--particles", "16000", "--steps", "10", "--threads", "2", "--json", "--vs-lammps"])
     assert (a.particles, a.steps, a.threads, a.json, a.vs_lammps) == (16000, 10, 2, True, True)
+
+
+def test_packing_cache_name_follows_config_and_code(monkeypatch):
+    """The cached packing's name carries a hash of the config and of the packing stages' code."""
+    cfg = load_config(REPO_ROOT / "configs" / "paper.yaml")
+    base = run._packing_fingerprint(cfg)
+    assert len(base) == 10 and base == run._packing_fingerprint(cfg)  # deterministic
+    other = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"seed": cfg.scene.seed + 1})})
+    assert run._packing_fingerprint(other) != base
+    real = graph.code_hashes
+    monkeypatch.setattr(graph, "code_hashes", lambda s: {**real(s), "pipeline/dem/contact.py": "edited"})
+    assert run._packing_fingerprint(cfg) != base
