@@ -42,6 +42,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--packing", default=None,
                         help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
     parser.add_argument("--no-sort", action="store_true", help="keep the particle order of the packing")
+    parser.add_argument("--prefetch", choices=("auto", "on", "off"), default="auto",
+                        help="software prefetch in the pair loop: auto (from kernels.PREFETCH_MIN_PARTICLES "
+                             "discs on, the engine's choice), on or off (to measure it)")
     parser.add_argument("--specialisation", action="store_true",
                         help="time scene-specialised against general kernels for frictionless, undamped and "
                              "no-energy variants of the contact law (features.py)")
@@ -182,6 +185,9 @@ def bench(args, log=lambda m: None) -> dict:
     sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
                      spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
     sim.threads = int(args.threads)
+    if args.prefetch != "auto":
+        import dataclasses
+        sim.specialise = dataclasses.replace(sim.features(), prefetch=args.prefetch == "on")
     sched = loading_schedule(cfg)
     control = loading_control(cfg)
     t0 = time.perf_counter()
@@ -193,7 +199,7 @@ def bench(args, log=lambda m: None) -> dict:
     sim.run(args.steps, control, record_every=args.steps)
     el = time.perf_counter() - t0
     n = sim.n_particles
-    res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads),
+    res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads), build=sim.features().tag,
                ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
                ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
@@ -238,7 +244,7 @@ def _print_result(res: dict) -> None:
           f"{res['contacts']} contacts; axial rate {res['axial_strain_rate_per_s']:.3g} /s")
     print(f"ours:   {res['ms_per_step']:.4f} ms/step  {res['particle_steps_per_s']:.3g} particle-steps/s  "
           f"({res['ns_per_pair']:.1f} ns per listed pair)  threads {res['threads']}  "
-          f"steps {res['steps']} (+{res['warmup_steps']} warm-up)")
+          f"steps {res['steps']} (+{res['warmup_steps']} warm-up)  build {res['build']}")
     print(f"        neighbour rebuilds {res['neighbour_rebuilds']}  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
           f"engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:

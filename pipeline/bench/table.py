@@ -19,7 +19,8 @@ LAMMPS_MAX = 256000
 
 
 def steps_for(n: int) -> int:
-    return int(max(60, min(2000, 4e6 / n)))
+    # at least 200 steps: a run's fixed costs (backup copy, two measures: ~40 ms at 256000 discs) stay ~1 %
+    return int(max(200, min(2000, 1.6e7 / n)))
 
 
 def bench(n: int, threads: int, lammps: bool) -> dict:

@@ -25,6 +25,8 @@ Energy increments per step (track_energy; see integrate.py for the balance):
 import numpy as np
 from numba import prange
 
+from .memory import prefetch
+
 # indices of the energy counter array (J, cumulative)
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
 N_ENERGY = 5
@@ -44,6 +46,12 @@ FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
 SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as _assemble)
+PREFETCH = False  # large scenes: fetch the data of pairs ahead into the caches (memory.py; changes no result)
+
+# how far ahead the prefetch reaches, in pairs: the discs of pair k + PREFETCH_DISCS_AHEAD (whose index needs a
+# load of pj), the pair arrays' lines at k + PREFETCH_PAIRS_AHEAD; 16-32 and 64-128 measured alike (README)
+PREFETCH_DISCS_AHEAD = 16
+PREFETCH_PAIRS_AHEAD = 64
 
 
 def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -157,7 +165,8 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
-    SCATTER: also adds each contact's force and n x f to F and tq of its two discs (i first)."""
+    SCATTER: also adds each contact's force and n x f to F and tq of its two discs (i first).
+    PREFETCH: also asks for the cache lines of pairs ahead (memory.prefetch; changes no value)."""
     # local accumulators: no stores to aliased arrays inside the loop
     m00 = 0.0
     m01 = 0.0
@@ -175,9 +184,39 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     s_, img_, v_, T_, fpair_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), pT.reshape(-1), fpair.reshape(-1)
     F_ = F.reshape(-1)
     one = np.uint64(1)
+    k1u = np.uint64(k1)
     # unsigned indices: numba wraps negative signed indices, which costs a shift, mask and add per access
-    for ku in range(np.uint64(k0), np.uint64(k1)):
+    for ku in range(np.uint64(k0), k1u):
         k = np.uint64(ku)
+        if PREFETCH:
+            # written out in the loop: as a helper inlined by numba (inline="always") it measured 11 x slower
+            # the second disc of a pair ahead (first discs come in order: the hardware streams theirs)
+            kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
+            if kd < k1u:
+                jd = np.uint64(pj[kd])
+                prefetch(s_, jd + jd)
+                prefetch(img_, jd + jd)
+                prefetch(v_, jd + jd)
+                prefetch(r, jd)
+                if FRICTION:
+                    prefetch(w, jd)
+                if SCATTER:  # the pair's force goes into F, tq now
+                    prefetch(F_, jd + jd)
+                    if FRICTION:
+                        prefetch(tq, jd)
+            # every pair array further ahead (may pass the end: harmless for a prefetch)
+            kp = k + np.uint64(PREFETCH_PAIRS_AHEAD)
+            prefetch(pi, kp)
+            prefetch(pj, kp)
+            prefetch(T_, kp + kp)
+            prefetch(fpair_, kp + kp)
+            prefetch(delta, kp)
+            prefetch(fn, kp)
+            if FRICTION:
+                prefetch(spring, kp)
+                prefetch(tcp, kp)
+            if DAMPING:
+                prefetch(cdamp, kp)
         i = np.uint64(pi[k])
         j = np.uint64(pj[k])
         ix, jx, kx = i + i, j + j, k + k  # x components; y at +1

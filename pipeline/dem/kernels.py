@@ -23,6 +23,11 @@ build without them saved nothing measurable (and with the previous engine it was
 never understood; SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest build
 regardless.
 
+``prefetch`` adds software prefetches to the pair loop (contact.PREFETCH, memory.py). They change no value,
+only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured: the pair
+kernel 20 % faster at 256000 discs, where its arrays are far beyond the caches, and 4-10 % slower at 4000,
+where everything is in L2 and the prefetch is one more instruction per access).
+
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
 workqueue on a busy machine). Both do the same arithmetic in the same order (fixed blocks, block sums
@@ -48,8 +53,11 @@ from . import contact, integrate
 
 #: compile the energy counters out of runs that do not track energy (off: that build measured slower)
 SPECIALISE_ENERGY = False
+#: scenes of at least this many discs get the prefetching build (contact.PREFETCH; README, "Performance": the
+#: pair kernel 20 % faster at 256000 discs, alike at 16000 and 64000, 4-10 % slower at 4000)
+PREFETCH_MIN_PARTICLES = 32768
 #: the sources compiled into a build (their hash names its cache entries)
-_SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py")
+_SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py", "memory.py")
 
 
 @dataclass(frozen=True)
@@ -59,6 +67,7 @@ class Features:
     damping: bool = True   # dashpots and local damping
     energy: bool = True    # energy bookkeeping
     parallel: bool = False  # numba parallel=True for the prange loops
+    prefetch: bool = False  # software prefetch in the pair loop (large scenes; no effect on results)
 
     @classmethod
     def minimal(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
@@ -68,10 +77,12 @@ class Features:
                    energy=bool(track_energy), parallel=bool(parallel))
 
     @classmethod
-    def of_scene(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
-        """The build a Simulation uses for ``law``: minimal(), energy counters kept unless SPECIALISE_ENERGY."""
+    def of_scene(cls, law, *, track_energy: bool, parallel: bool, n_particles: int = 0) -> "Features":
+        """The build a Simulation of ``n_particles`` discs uses for ``law``: minimal(), energy counters kept
+        unless SPECIALISE_ENERGY, prefetching from PREFETCH_MIN_PARTICLES discs on."""
         f = cls.minimal(law, track_energy=track_energy, parallel=parallel)
-        return f if SPECIALISE_ENERGY else cls(f.friction, f.damping, True, f.parallel)
+        return cls(f.friction, f.damping, f.energy or not SPECIALISE_ENERGY, f.parallel,
+                   prefetch=n_particles >= PREFETCH_MIN_PARTICLES)
 
     def can_run(self, law) -> bool:
         """True if this build computes ``law`` exactly (it keeps every feature the law uses)."""
@@ -84,8 +95,8 @@ class Features:
 
     @property
     def tag(self) -> str:
-        """e.g. 'F1D0E1P0' (friction, damping, energy, parallel)."""
-        return "F%dD%dE%dP%d" % (self.friction, self.damping, self.energy, self.parallel)
+        """e.g. 'F1D0E1P0M0' (friction, damping, energy, parallel, memory prefetch)."""
+        return "F%dD%dE%dP%dM%d" % (self.friction, self.damping, self.energy, self.parallel, self.prefetch)
 
 
 @dataclass(frozen=True)
@@ -119,7 +130,8 @@ def step_kernels(features: Features) -> Kernels:
 
 
 # a build's cache entry: <module>.<function>__<feature tag>_<source hash>-<line>.py<version>.{nbi,<n>.nbc}
-_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01]_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
+# (tags before the prefetch flag had no M digit)
+_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01](?:M[01])?_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
 
 
 def cache_dirs() -> list[pathlib.Path]:
@@ -164,7 +176,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
     # serial builds scatter forces in the pair loop; parallel ones scatter per block after it (no races)
     flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy,
-             "SCATTER": not features.parallel}
+             "SCATTER": not features.parallel, "PREFETCH": features.prefetch}
     tag = f"{features.tag}_{_ENGINE_HASH}"
     g_contact = {**vars(contact), **flags}
     g_integrate = {**vars(integrate), **flags}

@@ -73,8 +73,14 @@ class NeighbourList:
                 self.old_i, self.old_j, self.old_T, self.old_sp)
 
     def copy(self):
-        kw = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        """An independent copy. The scratch arrays (head, nxt, old_*) come new and zeroed, not copied: a rebuild
+        writes them before it reads them, and a backup taken every block need not copy ~40 % of the list."""
+        kw = {k: (np.zeros(v.shape, v.dtype) if k in _SCRATCH else v.copy()) if isinstance(v, np.ndarray) else v
+              for k, v in self.__dict__.items()}
         return NeighbourList(**kw)
+
+
+_SCRATCH = ("head", "nxt", "old_i", "old_j", "old_T", "old_sp")  # NeighbourList fields a rebuild sets before use
 
 
 def _bin_capacity(H, cutoff):

@@ -239,7 +239,8 @@ class Simulation:
             return dataclasses.replace(self.specialise, parallel=parallel)
         if not self.specialise:
             return Features.general(parallel=parallel)
-        return Features.of_scene(self._law, track_energy=self.track_energy, parallel=parallel)
+        return Features.of_scene(self._law, track_energy=self.track_energy, parallel=parallel,
+                                 n_particles=self.n_particles)
 
     def kernels(self):
         """The kernels.Kernels build for features()."""
@@ -324,6 +325,7 @@ class Simulation:
         return c
 
     def _block(self, n, ctrl):
+        """Advance n steps (one engine call) and check the energy balance; returns the measures at the end."""
         self._last_block = n
         if self.track_energy and self._residual_ref is None:
             self._check_energy(None)
@@ -331,8 +333,8 @@ class Simulation:
         with _numba_threads(self._threads_used()):
             backup = self._run_block(n, ctrl, backup)
         self.step += n
-        if self.track_energy:
-            self._check_energy(backup)
+        # the energy check measures the state anyway: its measures are the block's record (nothing changes between)
+        return self._check_energy(backup) if self.track_energy else self.measure()
 
     def _threads_used(self):
         """Numba threads for the next block: self.threads, but 1 below _MIN_PARTICLES_PER_THREAD discs per
@@ -369,20 +371,21 @@ class Simulation:
             raise self._instability(code, at, idx, nl)
 
     def _energy_residual(self):
-        """(W - E_elastic - E_kinetic - D, energy scale) in J for the current state."""
+        """(W - E_elastic - E_kinetic - D, energy scale) in J for the current state, and its measures."""
         m = self.measure()
         stored = m["elastic_normal"] + m["elastic_tangential"] + m["kinetic_energy"] + m["rotational_kinetic_energy"]
         diss = sum(float(self._energy[k]) for k in (E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL))
-        return float(self._energy[E_WORK]) - stored - diss, stored
+        return float(self._energy[E_WORK]) - stored - diss, stored, m
 
     def _check_energy(self, backup):
         """Energy created by the integrator over a block (the balance W = dE + D broken by more than
-        _ENERGY_TOLERANCE of the stored + exchanged energy) means a (slow) numerical instability."""
-        res, stored = self._energy_residual()
+        _ENERGY_TOLERANCE of the stored + exchanged energy) means a (slow) numerical instability. Returns the
+        measures of the current state."""
+        res, stored, m = self._energy_residual()
         ref = self._residual_ref
         self._residual_ref = (res, stored, float(self._energy[E_WORK]))
         if ref is None:
-            return
+            return m
         created = ref[0] - res
         totals = abs(float(self._energy[E_WORK])) + float(np.sum(np.abs(self._energy[1:])))
         # floor: round-off of the cumulative counters must not count as created energy
@@ -397,6 +400,7 @@ class Simulation:
                    f"({created / scale:.2g} of the energy scale {scale:.3g} J); dt {self.dt:.2e} s is "
                    f"{self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s")
             raise InstabilityError(msg, step=step, cause="energy")
+        return m
 
     def _instability(self, code, step, idx, nl):
         dtc = self.critical_time_step()
@@ -435,9 +439,8 @@ class Simulation:
         done = 0
         while done < n_steps:
             n = min(record_every, n_steps - done)
-            self._block(n, ctrl)
+            recs.append(self._block(n, ctrl))
             done += n
-            recs.append(self.measure())
             if progress is not None:
                 progress(done, n_steps)
         return _stack(recs)
@@ -451,9 +454,8 @@ class Simulation:
         self.converged = False
         while steps < max_steps:
             n = min(int(check_every), int(max_steps) - steps)
-            self._block(n, ctrl)
+            m = self._block(n, ctrl)
             steps += n
-            m = self.measure()
             recs.append(m)
             if progress is not None:
                 progress(steps, max_steps)

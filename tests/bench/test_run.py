@@ -71,3 +71,15 @@ def test_packing_cache_name_follows_config_and_code(monkeypatch):
     real = graph.code_hashes
     monkeypatch.setattr(graph, "code_hashes", lambda s: {**real(s), "pipeline/dem/contact.py": "edited"})
     assert run._packing_fingerprint(cfg) != base
+
+
+def test_prefetch_switch_picks_the_build():
+    """--prefetch on/off overrides the engine's size rule (auto: off at the paper's 4000 discs), nothing else."""
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    builds = {}
+    for choice in ("auto", "on", "off"):
+        res = run.bench(p.parse_args(["--particles", "4000", "--steps", "3", "--warmup", "2", "--prefetch", choice]))
+        builds[choice] = res["build"]
+        assert res["particles"] == 4000 and res["steps"] == 3
+    assert builds == {"auto": "F1D1E1P0M0", "on": "F1D1E1P0M1", "off": "F1D1E1P0M0"}

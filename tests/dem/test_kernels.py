@@ -1,5 +1,6 @@
 """Kernel builds specialised to a scene (kernels.py) against the general build: same results on scenes
 both can run, and the specialised build really lacks the code of the features it leaves out."""
+import platform
 import re
 
 import numpy as np
@@ -40,13 +41,13 @@ class TestFeatures:
         assert (f.friction, f.damping, f.energy, f.parallel) == (True, False, False, True)
         assert Features.minimal(FULL, track_energy=True, parallel=False) == Features.general(parallel=False)
         assert Features.minimal(ContactLaw(kn=KN, kt=0.0, friction=0.0), track_energy=False,
-                                parallel=False).tag == "F0D0E0P0"
+                                parallel=False).tag == "F0D0E0P0M0"
 
     def test_scene_build_keeps_the_energy_counters(self, monkeypatch):
         # the build without them measured slower (README); kernels.SPECIALISE_ENERGY switches it on
-        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E1P0"
+        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E1P0M0"
         monkeypatch.setattr(kernels, "SPECIALISE_ENERGY", True)
-        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E0P0"
+        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E0P0M0"
 
     def test_a_build_that_lacks_a_feature_the_law_uses_is_refused(self):
         assert Features(friction=False).can_run(FRICTIONLESS) and not Features(friction=False).can_run(FULL)
@@ -54,7 +55,7 @@ class TestFeatures:
         pos, r, H = hex_scene(6, n_rows=6)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
         sim.specialise = Features(friction=False)
-        with pytest.raises(ValueError, match="F0D1E1P0 build cannot run"):
+        with pytest.raises(ValueError, match="F0D1E1P0M0 build cannot run"):
             sim.run(1, LOADING, record_every=1)
 
     def test_simulation_uses_the_scene_build_unless_told_not_to(self):
@@ -63,6 +64,17 @@ class TestFeatures:
         assert not sim.features().damping
         sim.specialise = False
         assert sim.features() == Features.general(parallel=False)
+
+    def test_large_scenes_get_the_prefetching_build(self, monkeypatch):
+        big = kernels.PREFETCH_MIN_PARTICLES
+        assert not Features.of_scene(FULL, track_energy=True, parallel=False, n_particles=big - 1).prefetch
+        assert Features.of_scene(FULL, track_energy=True, parallel=True, n_particles=big).prefetch
+        assert not Features.minimal(FULL, track_energy=True, parallel=False).prefetch  # a hint, not a feature
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
+        assert not sim.features().prefetch
+        monkeypatch.setattr(kernels, "PREFETCH_MIN_PARTICLES", sim.n_particles)
+        assert sim.features().prefetch and sim.features().tag == "F1D1E1P0M1"
 
     def test_builds_are_made_once(self):
         f = Features(friction=False, damping=True, energy=True)
@@ -80,6 +92,24 @@ class TestSpecialisedEqualsGeneral:
         assert spec.features() == smallest != gen.features()
         assert_same_state(spec, gen)
 
+    def test_prefetching_build_gives_the_same_results(self):
+        assert_same_state(_scene(FULL, specialise=Features(prefetch=True)), _scene(FULL, specialise=Features()))
+
+    @pytest.mark.parametrize("parallel", [False, True], ids=["serial", "parallel"])
+    def test_prefetching_pair_forces_are_the_same(self, parallel):
+        """Every output of one force evaluation, in the serial (scatter) and the parallel (assemble) build."""
+        sim = _scene(FULL, specialise=True, steps=300)
+        outs = []
+        for prefetch in (False, True):
+            k = step_kernels(Features(parallel=parallel, prefetch=prefetch))
+            sim.kernels = lambda: k
+            sim._F[:] = np.nan  # every disc's force must be written again
+            M = sim._static_forces_now()
+            outs.append([M.copy()] + [a.copy() for a in (sim._F, sim._tq, sim._fpair, sim._tcp, sim._delta,
+                                                         sim._fn, sim._inc)])
+        for a, b in zip(*outs):
+            np.testing.assert_array_equal(a, b)
+
     def test_same_across_a_law_change(self):
         """Consolidation's switch from the compaction law to the loading law changes the scene's build."""
         sims = []
@@ -94,9 +124,9 @@ class TestSpecialisedEqualsGeneral:
 
     def test_frictionless_energy_balance_still_closes(self):
         sim = _scene(FRICTIONLESS, specialise=True, steps=0)
-        res0, stored0 = sim._energy_residual()
+        res0, stored0, _ = sim._energy_residual()
         sim.run(600, LOADING, record_every=200)
-        res, stored = sim._energy_residual()
+        res, stored, _ = sim._energy_residual()
         m = sim.measure()
         assert m["friction_dissipation"] == 0.0 and m["elastic_tangential"] == 0.0
         assert m["viscous_dissipation_normal"] > 0.0 and m["local_damping_dissipation"] > 0.0
@@ -108,13 +138,18 @@ class TestSpecialisedEqualsGeneral:
 
 
 
-def _native_lines(asm, name):
-    """Lines of machine code of the native (not the Python-wrapper) function ``name`` in a dispatcher's
+def _native_text(asm, name):
+    """Machine code of the native (not the Python-wrapper) function ``name`` in a dispatcher's
     inspect_asm() (linked callees included): its body from its label to its end marker."""
-    sizes = [len(m.group(1).splitlines()) for text in asm.values()
-             for m in re.finditer(r"^_ZN8pipeline3dem\S*%s\S*:\n(.*?)^\.Lfunc_end" % name, text, re.M | re.S)]
-    assert len(sizes) == 1, f"expected one native {name} in the assembly, found {len(sizes)}"
-    return sizes[0]
+    bodies = [m.group(1) for text in asm.values()
+              for m in re.finditer(r"^_ZN8pipeline3dem\S*%s\S*:\n(.*?)^\.Lfunc_end" % name, text, re.M | re.S)]
+    assert len(bodies) == 1, f"expected one native {name} in the assembly, found {len(bodies)}"
+    return bodies[0]
+
+
+def _native_lines(asm, name):
+    """Lines of machine code of the native function ``name`` (_native_text)."""
+    return len(_native_text(asm, name).splitlines())
 
 
 class TestCodeIsLeftOut:
@@ -156,21 +191,36 @@ class TestCodeIsLeftOut:
         assert spec < most * general, sizes
 
 
+    @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
+    def test_only_the_prefetching_build_has_prefetches(self):
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
+        counts = {}
+        for prefetch in (False, True):
+            k = build(Features(prefetch=prefetch), cache=False)
+            sim.kernels = lambda: k
+            sim._static_forces_now()
+            counts[prefetch] = _native_text(k.pair_forces.inspect_asm(), "_pair_range").count("prefetch")
+        # 16 prefetches in the source (contact._pair_range, full law, serial build); the compiler may copy some
+        assert counts[False] == 0 and counts[True] >= 16, counts
+
+
 class TestCachePrune:
     def test_removes_only_other_source_versions(self, tmp_path, monkeypatch):
         current, other = kernels._ENGINE_HASH, "0123456789"
         assert current != other
-        names = [f"integrate._run_block__F1D1E1P0_{current}-261.py311.nbi",
-                 f"integrate._run_block__F1D1E1P0_{current}-261.py311.1.nbc",
-                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.nbi",
-                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.2.nbc",
+        names = [f"integrate._run_block__F1D1E1P0M0_{current}-261.py311.nbi",
+                 f"integrate._run_block__F1D1E1P0M1_{current}-261.py311.1.nbc",
                  "neighbours.rebuild-318.py311.nbi",  # numba's own entry (no build tag): numba manages it
-                 f"notes_{other}.txt"]
+                 f"notes_{other}.txt",
+                 f"contact._pair_range__F0D1E1P1M0_{other}-140.py311.nbi",
+                 f"contact._pair_range__F0D1E1P1M1_{other}-140.py311.2.nbc",
+                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.2.nbc"]  # tag without the prefetch digit
         for n in names:
             (tmp_path / n).write_bytes(b"x")
         monkeypatch.setattr(kernels, "cache_dirs", lambda: [tmp_path])
-        assert kernels.prune_stale_cache() == 2
-        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:2] + names[4:])
+        assert kernels.prune_stale_cache() == 3
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:4])
 
     def test_finds_numbas_folder_under_numba_cache_dir(self, tmp_path, monkeypatch):
         from numba.core.caching import UserProvidedCacheLocator
