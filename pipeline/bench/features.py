@@ -82,8 +82,8 @@ def bench_features(args, log=lambda m: None) -> dict:
     for v, (name, (change, track)) in enumerate(VARIANTS.items()):
         law = dataclasses.replace(base, **change)
         spec = Features.minimal(law, track_energy=track, parallel=parallel)
-        row = dict(variant=name, build=spec.tag, scene_build=Features.of_scene(law, track_energy=track,
-                                                                              parallel=parallel).tag,
+        scene_build = Features.of_scene(law, track_energy=track, parallel=parallel, n_particles=len(sc["radii"]))
+        row = dict(variant=name, build=spec.tag, scene_build=scene_build.tag,
                    pair_specialised_us=pair_best[2 * v], pair_general_us=pair_best[2 * v + 1])
         best = {True: float("inf"), False: float("inf")}
         for _ in range(int(args.repeats)):

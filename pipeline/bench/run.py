@@ -170,6 +170,14 @@ def loading_control(cfg):
                        max_strain_rate=cfg.biaxial.max_strain_rate_factor * rate)
 
 
+def choose_prefetch(sim, choice: str) -> None:
+    """--prefetch: 'auto' leaves the engine's size rule (kernels.PREFETCH_MIN_PARTICLES); 'on' / 'off' pin the
+    scene's build with the prefetch set so."""
+    if choice != "auto":
+        import dataclasses
+        sim.specialise = dataclasses.replace(sim.features(), prefetch=choice == "on")
+
+
 def bench(args, log=lambda m: None) -> dict:
     import numba
 
@@ -185,9 +193,7 @@ def bench(args, log=lambda m: None) -> dict:
     sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
                      spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
     sim.threads = int(args.threads)
-    if args.prefetch != "auto":
-        import dataclasses
-        sim.specialise = dataclasses.replace(sim.features(), prefetch=args.prefetch == "on")
+    choose_prefetch(sim, args.prefetch)
     sched = loading_schedule(cfg)
     control = loading_control(cfg)
     t0 = time.perf_counter()
@@ -223,6 +229,10 @@ def bench(args, log=lambda m: None) -> dict:
 
 def main(args) -> int:
     log = (lambda m: print(m, file=sys.stderr, flush=True))
+    if args.specialisation and args.prefetch != "auto":
+        print("bench: --prefetch cannot be combined with --specialisation (that table compares builds without "
+              "prefetch); drop one of them", file=sys.stderr)
+        return 2
     if args.specialisation:
         from pipeline.bench.features import bench_features as measure, print_table as report
     else:

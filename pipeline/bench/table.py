@@ -19,7 +19,7 @@ LAMMPS_MAX = 256000
 
 
 def steps_for(n: int) -> int:
-    # at least 200 steps: a run's fixed costs (backup copy, two measures: ~40 ms at 256000 discs) stay ~1 %
+    # at least 200 steps: a run call's fixed costs (backup copy and measures: ~50 ms at 256000 discs) stay ~1 %
     return int(max(200, min(2000, 1.6e7 / n)))
 
 

@@ -41,7 +41,7 @@ OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 
 # Compile-time features: kernels.py compiles these sources (they are plain functions here) with some of the
 # flags False for a scene that does not use them; numba freezes globals as constants, so those branches vanish
-# from the machine code. All True: the general build, where the run-time arguments decide.
+# from the machine code. FRICTION, DAMPING, ENERGY all True: the general build, where the run-time arguments decide.
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters

@@ -8,7 +8,8 @@ compile-time constants, so a build with a flag False has no code for that featur
 * damping=False: no normal/tangential dashpots, no Cundall local damping, no dashpot coefficients;
 * energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
 
-The general build (all flags True) runs any scene and lets the run-time arguments decide; it is what
+(Two more compile-time flags are not features of the physics: SCATTER, set in serial builds, and PREFETCH,
+below.) The general build (all three feature flags True, no prefetch) runs any scene and lets the run-time arguments decide; it is what
 Simulation.specialise = False uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
 equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
@@ -62,7 +63,9 @@ _SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py", "memory
 
 @dataclass(frozen=True)
 class Features:
-    """What a step-loop build contains (compile-time). All True = the general build."""
+    """What a step-loop build contains (compile-time). The general build: friction, damping and energy True,
+    prefetch False. A Simulation gets prefetch only through of_scene (specialise = True, the default); a
+    Features given as Simulation.specialise is used as it is."""
     friction: bool = True  # tangential springs and spins
     damping: bool = True   # dashpots and local damping
     energy: bool = True    # energy bookkeeping

@@ -8,7 +8,7 @@ a result; it only costs an instruction, which is why kernels.Features turns it o
 (README, "Performance").
 """
 from llvmlite import ir
-from numba.core import cgutils, types
+from numba.core import types
 from numba.extending import intrinsic
 
 _READ, _KEEP_IN_ALL_LEVELS, _DATA = 0, 3, 1  # llvm.prefetch's rw, locality and cache-type arguments
@@ -16,10 +16,11 @@ _READ, _KEEP_IN_ALL_LEVELS, _DATA = 0, 3, 1  # llvm.prefetch's rw, locality and 
 
 @intrinsic
 def prefetch(typingctx, a, idx):
-    """Hint: bring the cache line of a[idx] (a: 1-D array, idx: an integer, unchecked) into the caches for a
-    read soon. No effect on any value; an index out of range is harmless (the address is never loaded)."""
-    if not (isinstance(a, types.Array) and a.ndim == 1 and isinstance(idx, types.Integer)):
-        return None  # numba reports a typing error naming the arguments
+    """Hint: bring the cache line of a[idx] (a: 1-D C-contiguous array, idx: an integer, unchecked) into the
+    caches for a read soon. No effect on any value; an index out of range is harmless (the address is never
+    loaded)."""
+    if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C" and isinstance(idx, types.Integer)):
+        return None  # numba reports a typing error naming the arguments (a strided view would need its stride)
 
     def codegen(context, builder, sig, args):
         ary = context.make_array(sig.args[0])(context, builder, args[0])
@@ -29,7 +30,8 @@ def prefetch(typingctx, a, idx):
         # integer arithmetic, not a getelementptr: an address past the end is then no undefined behaviour
         addr = builder.inttoptr(builder.add(builder.ptrtoint(ary.data, i64), offset), ir.IntType(8).as_pointer())
         fnty = ir.FunctionType(ir.VoidType(), [ir.IntType(8).as_pointer()] + [ir.IntType(32)] * 3)
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
+        # named by llvmlite for its pointer type (llvm.prefetch.p0 or .p0i8, by LLVM version)
+        fn = builder.module.declare_intrinsic("llvm.prefetch", [ir.IntType(8).as_pointer()], fnty)
         builder.call(fn, [addr] + [ir.Constant(ir.IntType(32), c) for c in (_READ, _KEEP_IN_ALL_LEVELS, _DATA)])
         return context.get_dummy_value()
 

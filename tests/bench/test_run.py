@@ -73,13 +73,23 @@ def test_packing_cache_name_follows_config_and_code(monkeypatch):
     assert run._packing_fingerprint(cfg) != base
 
 
-def test_prefetch_switch_picks_the_build():
-    """--prefetch on/off overrides the engine's size rule (auto: off at the paper's 4000 discs), nothing else."""
+def test_prefetch_switch_picks_the_build(monkeypatch):
+    """--prefetch on / off pin the scene's build with or without prefetch; auto keeps the size rule."""
+    from pipeline.dem import kernels
+    pos, r, H = hex_scene(6, n_rows=6)
+    tags = {}
+    for rule in (10**9, 1):  # the size rule says off, then on
+        monkeypatch.setattr(kernels, "PREFETCH_MIN_PARTICLES", rule)
+        for choice in ("auto", "on", "off"):
+            sim = Simulation(pos, r, H, **KW)
+            run.choose_prefetch(sim, choice)
+            tags[rule, choice] = sim.features().tag
+    assert tags == {(10**9, "auto"): "F1D1E1P0M0", (10**9, "on"): "F1D1E1P0M1", (10**9, "off"): "F1D1E1P0M0",
+                    (1, "auto"): "F1D1E1P0M1", (1, "on"): "F1D1E1P0M1", (1, "off"): "F1D1E1P0M0"}
+
+
+def test_prefetch_with_specialisation_is_refused_before_any_work(capsys):
     p = argparse.ArgumentParser()
     add_arguments(p)
-    builds = {}
-    for choice in ("auto", "on", "off"):
-        res = run.bench(p.parse_args(["--particles", "4000", "--steps", "3", "--warmup", "2", "--prefetch", choice]))
-        builds[choice] = res["build"]
-        assert res["particles"] == 4000 and res["steps"] == 3
-    assert builds == {"auto": "F1D1E1P0M0", "on": "F1D1E1P0M1", "off": "F1D1E1P0M0"}
+    assert run.main(p.parse_args(["--specialisation", "--prefetch", "on", "--particles", "7"])) == 2
+    assert "--prefetch cannot be combined with --specialisation" in capsys.readouterr().err

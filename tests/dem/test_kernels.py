@@ -99,14 +99,18 @@ class TestSpecialisedEqualsGeneral:
     def test_prefetching_pair_forces_are_the_same(self, parallel):
         """Every output of one force evaluation, in the serial (scatter) and the parallel (assemble) build."""
         sim = _scene(FULL, specialise=True, steps=300)
+        n = sim._nl.n_pairs
         outs = []
         for prefetch in (False, True):
             k = step_kernels(Features(parallel=parallel, prefetch=prefetch))
             sim.kernels = lambda: k
-            sim._F[:] = np.nan  # every disc's force must be written again
+            for a in (sim._F, sim._tq, sim._fpair, sim._tcp, sim._delta, sim._fn):
+                a[:] = np.nan  # every output must be written again by this build
+            sim._inc[:] = 2
             M = sim._static_forces_now()
-            outs.append([M.copy()] + [a.copy() for a in (sim._F, sim._tq, sim._fpair, sim._tcp, sim._delta,
-                                                         sim._fn, sim._inc)])
+            outs.append([M.copy(), sim._F.copy(), sim._tq.copy()] +
+                        [a[:n].copy() for a in (sim._fpair, sim._tcp, sim._delta, sim._fn, sim._inc)])
+        assert np.all(outs[0][-1] <= 1) and np.isfinite(outs[0][1]).all()
         for a, b in zip(*outs):
             np.testing.assert_array_equal(a, b)
 

@@ -50,7 +50,7 @@ class TestPrefetch:
 
     def test_refuses_what_it_cannot_address(self):
         @njit
-        def two_d(a):
+        def hint(a):
             prefetch(a, 0)
 
         @njit
@@ -58,12 +58,17 @@ class TestPrefetch:
             prefetch(a, 1.5)
 
         with pytest.raises(TypingError, match="prefetch"):
-            two_d(np.zeros((2, 2)))
+            hint(np.zeros((2, 2)))
         with pytest.raises(TypingError, match="prefetch"):
             float_index(np.zeros(3))
+        with pytest.raises(TypingError, match="prefetch"):  # a strided view: its stride is not used
+            hint(np.zeros(6)[::2])
 
     @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
     def test_emits_a_prefetch_instruction(self):
-        asm = "".join(_sum_with_prefetches.inspect_asm().values())
-        assert "prefetcht0" in asm
-        assert "prefetch" not in "".join(_sum_in_order.inspect_asm().values())
+        a = np.ones(8)
+        _sum_with_prefetches(a, 1, 1)  # compiled here: inspect_asm() of an uncompiled dispatcher is empty
+        _sum_in_order(a)
+        with_, without = ("".join(f.inspect_asm().values()) for f in (_sum_with_prefetches, _sum_in_order))
+        assert with_ and without
+        assert "prefetcht0" in with_ and "prefetch" not in without
