@@ -18,6 +18,7 @@ arrays (``engine_bytes``).
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -174,7 +175,6 @@ def choose_prefetch(sim, choice: str) -> None:
     """--prefetch: 'auto' leaves the engine's size rule (kernels.PREFETCH_MIN_PARTICLES); 'on' / 'off' pin the
     scene's build with the prefetch set so."""
     if choice != "auto":
-        import dataclasses
         sim.specialise = dataclasses.replace(sim.features(), prefetch=choice == "on")
 
 

@@ -8,9 +8,9 @@ compile-time constants, so a build with a flag False has no code for that featur
 * damping=False: no normal/tangential dashpots, no Cundall local damping, no dashpot coefficients;
 * energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
 
-(Two more compile-time flags are not features of the physics: SCATTER, set in serial builds, and PREFETCH,
-below.) The general build (all three feature flags True, no prefetch) runs any scene and lets the run-time arguments decide; it is what
-Simulation.specialise = False uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
+Two more compile-time flags are not features of the physics: SCATTER, set in serial builds, and PREFETCH
+(below). The general build (the three feature flags True, no prefetch) runs any scene and lets the run-time
+arguments decide; it is what Simulation.specialise = False uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
 equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
 that carries the feature tag and a hash of the sources compiled into them (a change to any of those files
@@ -25,9 +25,9 @@ never understood; SPECIALISE_ENERGY = True switches it on). Features.minimal giv
 regardless.
 
 ``prefetch`` adds software prefetches to the pair loop (contact.PREFETCH, memory.py). They change no value,
-only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured: the pair
-kernel 20 % faster at 256000 discs, where its arrays are far beyond the caches, and 4-10 % slower at 4000,
-where everything is in L2 and the prefetch is one more instruction per access).
+only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured: the step
+14-15 % faster at 256000 discs, where the arrays are far beyond the caches; alike at 16000 and 64000; 1-7 %
+slower at 4000, where everything is in L2 and a prefetch is only one more instruction; README).
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
@@ -54,8 +54,8 @@ from . import contact, integrate
 
 #: compile the energy counters out of runs that do not track energy (off: that build measured slower)
 SPECIALISE_ENERGY = False
-#: scenes of at least this many discs get the prefetching build (contact.PREFETCH; README, "Performance": the
-#: pair kernel 20 % faster at 256000 discs, alike at 16000 and 64000, 4-10 % slower at 4000)
+#: scenes of at least this many discs get the prefetching build (contact.PREFETCH; the measurement behind the
+#: threshold: module docstring)
 PREFETCH_MIN_PARTICLES = 32768
 #: the sources compiled into a build (their hash names its cache entries)
 _SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py", "memory.py")

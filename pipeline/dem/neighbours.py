@@ -26,6 +26,9 @@ from numba import njit
 from .space import face_heights
 
 
+_SCRATCH = ("head", "nxt", "old_i", "old_j", "old_T", "old_sp")  # NeighbourList fields a rebuild sets before use
+
+
 @dataclass
 class NeighbourList:
     """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
@@ -78,9 +81,6 @@ class NeighbourList:
         kw = {k: (np.zeros(v.shape, v.dtype) if k in _SCRATCH else v.copy()) if isinstance(v, np.ndarray) else v
               for k, v in self.__dict__.items()}
         return NeighbourList(**kw)
-
-
-_SCRATCH = ("head", "nxt", "old_i", "old_j", "old_T", "old_sp")  # NeighbourList fields a rebuild sets before use
 
 
 def _bin_capacity(H, cutoff):
