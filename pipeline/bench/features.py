@@ -1,13 +1,14 @@
 """``python -m pipeline bench --specialisation``: what the scene-specialised kernels save.
 
 On the bench scene (run.py: the consolidated packing under the biaxial stage's loading), each contact-law
-variant is timed with the smallest build that runs it (pipeline.dem.kernels.Features.minimal: every
-feature it does not use compiled out; ``scene_build`` is the one a Simulation picks) and with the general
-build (all features compiled in, switched off by run-time arguments), interleaved:
+variant is timed with the build a Simulation picks for it (pipeline.dem.kernels.Features.of_scene: every
+feature it does not use compiled out, the run-time switches frozen) and with the general build (all
+features compiled in, switched off by run-time arguments), interleaved:
 
 * pair kernel: one force evaluation (contact.pair_forces) on one frozen configuration, the same for every
   variant (the paper scene after ``--warmup`` steps), best of ``--repeats`` x 200 calls: the cleanest
-  comparison, since the scene does not change;
+  comparison, since the scene does not change (pair_forces reads the switches at run time in every build: the
+  step loop is where a build freezes them);
 * whole step: ``--steps`` steps of the biaxial loading from the bench scene, best of ``--repeats``. The
   variants' dynamics differ (a frictionless sample flows and rebuilds its list more often), so compare
   specialised with general within a row; across rows the pair kernel is the fair measure.
@@ -49,6 +50,7 @@ def bench_features(args, log=lambda m: None) -> dict:
 
     warmup = max(1, int(args.warmup))  # the first block compiles the build: never timed
     parallel = int(args.threads) > 1
+    n = len(sc["radii"])
 
     def timed(law, track, build):
         sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
@@ -68,7 +70,7 @@ def bench_features(args, log=lambda m: None) -> dict:
     cases = []
     for name, (change, track) in VARIANTS.items():
         law = dataclasses.replace(base, **change)
-        for features in (Features.minimal(law, track_energy=track, parallel=parallel),
+        for features in (Features.of_scene(law, track_energy=track, parallel=parallel, n_particles=n),
                          Features.general(parallel=parallel)):
             cases.append((name, law, track, step_kernels(features)))
     pair_best = {}
@@ -81,9 +83,8 @@ def bench_features(args, log=lambda m: None) -> dict:
     rows = []
     for v, (name, (change, track)) in enumerate(VARIANTS.items()):
         law = dataclasses.replace(base, **change)
-        spec = Features.minimal(law, track_energy=track, parallel=parallel)
-        scene_build = Features.of_scene(law, track_energy=track, parallel=parallel, n_particles=len(sc["radii"]))
-        row = dict(variant=name, build=spec.tag, scene_build=scene_build.tag,
+        spec = Features.of_scene(law, track_energy=track, parallel=parallel, n_particles=n)
+        row = dict(variant=name, build=spec.tag,
                    pair_specialised_us=pair_best[2 * v], pair_general_us=pair_best[2 * v + 1])
         best = {True: float("inf"), False: float("inf")}
         for _ in range(int(args.repeats)):
@@ -98,7 +99,7 @@ def bench_features(args, log=lambda m: None) -> dict:
     full = rows[0]["pair_specialised_us"]
     for r in rows:
         r["pair_cost_vs_paper_law"] = r["pair_specialised_us"] / full
-    return dict(particles=len(sc["radii"]), steps=int(args.steps), repeats=int(args.repeats),
+    return dict(particles=n, steps=int(args.steps), repeats=int(args.repeats),
                 threads=int(args.threads), scene=how, listed_pairs=int(frozen._nl.n_pairs), variants=rows)
 
 
@@ -125,11 +126,11 @@ def _time_pair_kernel(sim, law, track, kernels, calls):
 def print_table(res: dict) -> None:
     print(f"scene: {res['particles']} discs ({res['scene']}), {res['listed_pairs']} listed pairs; "
           f"best of {res['repeats']}; threads {res['threads']}")
-    print("| contact law | smallest build (scene's) | pair kernel, specialised us | general us | saving | vs paper law "
+    print("| contact law | scene's build | pair kernel, specialised us | general us | saving | vs paper law "
           f"| step ({res['steps']} steps), specialised ms | general ms | saving |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in res["variants"]:
-        print(f"| {r['variant']} | {r['build']} ({r['scene_build']}) | {r['pair_specialised_us']:.1f} "
+        print(f"| {r['variant']} | {r['build']} | {r['pair_specialised_us']:.1f} "
               f"| {r['pair_general_us']:.1f} "
               f"| {100 * r['pair_saving']:.1f} % | {r['pair_cost_vs_paper_law']:.2f} | {r['step_specialised_ms']:.4f} "
               f"| {r['step_general_ms']:.4f} | {100 * r['step_saving']:.1f} % |")

@@ -14,8 +14,8 @@ For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = 
   normal force) it is set to +-cap (sliding) and the tangential dashpot is off; otherwise
   f_t = s - c_t (dv . t) (c_t = 2 beta_t sqrt(m_eff kt)), along t.
 * force on j: f = Fn n + f_t t, on i: -f. Torque on j: -r_j (n x f), on i: -r_i (n x f).
-* pairs not in contact get s = 0 and force, torque = 0 (a parallel build adds them to its discs: exact zeros,
-  which change no sum that starts from 0.0; a serial build's scatter skips them).
+* pairs not in contact get s = 0 and force, torque = 0 (they are added to their discs and to the sums: exact
+  zeros, which change no sum that starts from 0.0).
 
 Energy increments per step (track_energy; see integrate.py for the balance):
   friction: with a = old spring, trial = a - kt (dv . t) dt, cap c: (|trial| - c)(a sign(trial) + c) / (2 kt),
@@ -41,17 +41,29 @@ OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 
 # Compile-time features: kernels.py compiles these sources (they are plain functions here) with some of the
 # flags False for a scene that does not use them; numba freezes globals as constants, so those branches vanish
-# from the machine code. FRICTION, DAMPING, ENERGY all True: the general build, where the run-time arguments decide.
+# from the machine code. FRICTION, DAMPING, ENERGY and SWITCHES all True: the general build, where the run-time
+# arguments decide.
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
 SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as _assemble)
 PREFETCH = False  # large scenes: fetch the data of pairs ahead into the caches (memory.py; changes no result)
+SWITCHES = True  # False: the step loop takes has_friction = FRICTION and track = ENERGY (integrate._run_block)
 
 # how far ahead the prefetch reaches, in pairs: the discs of pair k + PREFETCH_DISCS_AHEAD (whose index needs a
-# load of pj), the pair arrays' lines at k + PREFETCH_PAIRS_AHEAD; 16-32 and 64-128 measured alike (README)
-PREFETCH_DISCS_AHEAD = 16
+# load of pj), the pair indices' lines at k + PREFETCH_PAIRS_AHEAD (README: 32 best of 16, 32, 64 at 256000 discs)
+PREFETCH_DISCS_AHEAD = 32
 PREFETCH_PAIRS_AHEAD = 64
+
+# _pair_range works in chunks of PAIR_CHUNK pairs through a scratch array (N_SCRATCH, PAIR_CHUNK) per thread:
+# rows written by the gather pass (S_DX .. S_CTAN) and by the law (S_FX .. S_EVT); 1024 measured as fast as
+# 2048 and faster than 256 at 4000 discs (a chunk's fixed costs), and it keeps the scratch (104 kB) in L2
+S_DX, S_DY, S_RR, S_RMIN, S_DVX, S_DVY, S_WR, S_CTAN, S_FX, S_FY, S_EFR, S_EVN, S_EVT = range(13)
+N_SCRATCH = 13
+PAIR_CHUNK = 1024
+# scratch sets of a one-off pair_forces call in a parallel build (its thread count is not known there): at most
+# this many threads share its blocks, and its scratch stays under 1 MB
+ONE_OFF_SETS = 8
 
 
 def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -59,7 +71,8 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     """Contact forces of all listed pairs, in key order, in parallel over the pairs of fixed blocks of
     DISC_BLOCK first discs.
 
-    Inputs: pair arrays (cap,) (spring: N, the scalar tangential spring of each pair), s/img/v (N, 2), w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
+    Inputs: pair arrays (cap,) (spring: N, the scalar tangential spring of each pair), s/img/v (N, 2),
+    w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
     Outputs (per pair k): fpair (k, 2) N force on j; tcp (k,) = n x f (torques are -r n x f);
     delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag; cdamp (k,) N s/m the
     normal dashpot coefficient of each pair (pair_damping, kept with the list);
@@ -70,29 +83,41 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
     Determinism: every pair writes only its own slots (and, in SCATTER builds, which are serial, its two
-    discs' F and tq); the sums (M, energies) are taken per block and the block sums are added in block order, so results do not depend on the thread count; open
+    discs' F and tq); the sums (M, energies) are taken per block and the block sums are added in block order,
+    so results do not depend on the thread count; open
     pairs add nothing, so they do not depend on which open pairs are listed (the skin) either.
     """
     n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
+    sets = 1 if SCATTER else min(n_blocks, ONE_OFF_SETS)
     return _pair_forces_into(
-        np.empty((n_blocks, N_PART)), np.empty(n_blocks, np.int64), npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm,
-        Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction,
-        update, track, F, tq, M, energy)
+        np.empty((n_blocks, N_PART)), np.empty(n_blocks, np.int64), pair_scratch(sets), npair,
+        pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n,
+        beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy)
 
 
-def _pair_forces_into(part, first_bad, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp,
-                      delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track,
-                      F, tq, M, energy):
-    """_pair_forces with its block scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
-    ceil(N / DISC_BLOCK) (the step loop allocates them once per block of steps, not per step)."""
+def pair_scratch(sets):
+    """_pair_range's scratch (sets, N_SCRATCH, PAIR_CHUNK): a parallel build runs one set per thread, so sets =
+    the threads (a serial build uses the first set only); any count gives a parallel build the same results."""
+    return np.empty((sets, N_SCRATCH, PAIR_CHUNK))
+
+
+def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
+                      tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update,
+                      track, F, tq, M, energy):
+    """_pair_forces with its scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
+    ceil(N / DISC_BLOCK) (the step loop allocates them once per block of steps, not per step), scr from
+    pair_scratch (the Simulation keeps one)."""
     if SCATTER:
         _zero_forces(F, tq)
-    for c in prange(part.shape[0]):
-        k0, k1 = _block_pairs(pi, npair, c)
-        sums = _pair_range(
-            k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-            kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq)
-        first_bad[c] = _store_sums(sums, part, c)
+    # set t runs blocks t, t + sets, ... (one set per thread); a serial build runs them all in order, with one
+    sets = 1 if SCATTER else scr.shape[0]
+    for t in prange(sets):
+        for c in range(t, part.shape[0], sets):
+            k0, k1 = _block_pairs(pi, npair, c)
+            sums = _pair_range(
+                k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t])
+            first_bad[c] = _store_sums(sums, part, c)
     if SCATTER and FRICTION:
         for p in range(s.shape[0]):
             tq[p] = -r[p] * tq[p]
@@ -162,147 +187,221 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
 
 
 def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq):
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
-    SCATTER: also adds each contact's force and n x f to F and tq of its two discs (i first).
-    PREFETCH: also asks for the cache lines of pairs ahead (memory.prefetch; changes no value)."""
-    # local accumulators: no stores to aliased arrays inside the loop
-    m00 = 0.0
-    m01 = 0.0
-    m10 = 0.0
-    m11 = 0.0
-    e_fr = 0.0
-    e_vn = 0.0
-    e_vt = 0.0
+    SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order).
+
+    In chunks of PAIR_CHUNK pairs, three passes over a chunk, with scr (N_SCRATCH, chunk) between them:
+    _gather_pairs loads each pair's disc data (indirect loads: scalar code), _contact_law applies the law to
+    the gathered rows (contiguous and branch-free, so the compiler turns it into vector instructions),
+    _add_pairs adds the results up in key order. Every pair sees the same arithmetic as in one scalar loop over
+    the pairs, so results are bit-identical to it (measured faster: README)."""
+    m00 = m01 = m10 = m11 = e_fr = e_vn = e_vt = 0.0
     bad = -1
-    # the cell and its rate in locals: stores to the pair arrays cannot alias them
-    h00, h01, h10, h11 = Hm[0, 0], Hm[0, 1], Hm[1, 0], Hm[1, 1]
-    g00, g01, g10, g11 = Hdot[0, 0], Hdot[0, 1], Hdot[1, 0], Hdot[1, 1]
     # flat views of the (n, 2) arrays, indexed 2 p and 2 p + 1: a shift instead of a multiply by a run-time
     # stride per access, and fewer array descriptors held in registers (measured 9 % of the loop)
-    s_, img_, v_, T_, fpair_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), pT.reshape(-1), fpair.reshape(-1)
-    F_ = F.reshape(-1)
+    s_, img_, v_, T_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), pT.reshape(-1)
+    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
+    # the scratch rows as separate arrays: the vectoriser checks that arrays do not overlap at run time
+    dx, dy, rr, rmin, dvx, dvy, wr, ctan = scr[S_DX], scr[S_DY], scr[S_RR], scr[S_RMIN], scr[S_DVX], \
+        scr[S_DVY], scr[S_WR], scr[S_CTAN]
+    fx, fy, efr, evn, evt = scr[S_FX], scr[S_FY], scr[S_EFR], scr[S_EVN], scr[S_EVT]
+    chunk = scr.shape[1]  # PAIR_CHUNK from pair_scratch; the rows' own length, so no chunk can overrun them
+    for c0 in range(k0, k1, chunk):
+        n = min(chunk, k1 - c0)
+        _gather_pairs(c0, n, k1, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
+                      kt, beta_t, has_friction, update)
+        _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, tcp, delta, fn, inc, fx, fy,
+                     efr, evn, evt, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
+        m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _add_pairs(
+            c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_, tcp, delta, inc, F_, tq, beta_n, beta_t,
+            overlap_frac, has_friction, update, track, m00, m01, m10, m11, e_fr, e_vn, e_vt, bad)
+    return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad
+
+
+def _gather_pairs(c0, n, k_end, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
+                  beta_t, has_friction, update):
+    """Pass 1 of _pair_range, pairs k = c0 + c, 0 <= c < n: the reduced branch dx, dy = d (module docstring),
+    rr = r_i + r_j, rmin = min(r_i, r_j) (m); with update, dvx, dvy = v_j - v_i (m/s), wr = w_i r_i + w_j r_j
+    (with friction, m/s) and ctan = c_t (with a tangential dashpot, N s/m). Rows (PAIR_CHUNK,); T_, s_, img_,
+    v_: flat views of pT, s, img, v.
+    PREFETCH: also asks for the lines of the second disc PREFETCH_DISCS_AHEAD pairs ahead (below k_end) and of
+    the pair indices PREFETCH_PAIRS_AHEAD ahead (memory.prefetch; changes no value)."""
     one = np.uint64(1)
-    k1u = np.uint64(k1)
+    k_endu = np.uint64(k_end)
+    base = np.uint64(c0)
     # unsigned indices: numba wraps negative signed indices, which costs a shift, mask and add per access
-    for ku in range(np.uint64(k0), k1u):
-        k = np.uint64(ku)
+    for cu in range(np.uint64(0), np.uint64(n)):
+        c = np.uint64(cu)
+        k = base + c
         if PREFETCH:
-            # written out in the loop: as a helper inlined by numba (inline="always") it measured 11 x slower
-            # the second disc of a pair ahead (first discs come in order: the hardware streams theirs)
+            # written out in the loop: as a helper inlined by numba (inline="always") it measured 11 x slower;
+            # first discs come in order (the hardware streams theirs)
             kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
-            if kd < k1u:
+            if kd < k_endu:
                 jd = np.uint64(pj[kd])
                 prefetch(s_, jd + jd)
                 prefetch(img_, jd + jd)
-                prefetch(v_, jd + jd)
                 prefetch(r, jd)
-                if FRICTION:
-                    prefetch(w, jd)
-                if SCATTER:  # the pair's force goes into F, tq now
-                    prefetch(F_, jd + jd)
+                if update:
+                    prefetch(v_, jd + jd)
                     if FRICTION:
-                        prefetch(tq, jd)
-            # every pair array further ahead (may pass the end: harmless for a prefetch)
-            kp = k + np.uint64(PREFETCH_PAIRS_AHEAD)
+                        prefetch(w, jd)
+            kp = k + np.uint64(PREFETCH_PAIRS_AHEAD)  # may pass the end: harmless for a prefetch
             prefetch(pi, kp)
             prefetch(pj, kp)
             prefetch(T_, kp + kp)
-            prefetch(fpair_, kp + kp)
-            prefetch(delta, kp)
-            prefetch(fn, kp)
-            if FRICTION:
-                prefetch(spring, kp)
-                prefetch(tcp, kp)
-            if DAMPING:
-                prefetch(cdamp, kp)
         i = np.uint64(pi[k])
         j = np.uint64(pj[k])
         ix, jx, kx = i + i, j + j, k + k  # x components; y at +1
-        dx = (s_[jx] - s_[ix]) + (T_[kx] + img_[jx] - img_[ix])
-        dy = (s_[jx + one] - s_[ix + one]) + (T_[kx + one] + img_[jx + one] - img_[ix + one])
-        bx = h00 * dx + h01 * dy
-        by = h10 * dx + h11 * dy
-        rr = r[i] + r[j]
+        dx[c] = (s_[jx] - s_[ix]) + (T_[kx] + img_[jx] - img_[ix])
+        dy[c] = (s_[jx + one] - s_[ix + one]) + (T_[kx + one] + img_[jx + one] - img_[ix + one])
+        ri = r[i]
+        rj = r[j]
+        rr[c] = ri + rj
+        rmin[c] = min(ri, rj)
+        if update:
+            dvx[c] = v_[jx] - v_[ix]
+            dvy[c] = v_[jx + one] - v_[ix + one]
+            if FRICTION and has_friction:
+                wr[c] = w[i] * ri + w[j] * rj
+                if DAMPING and beta_t > 0.0:  # here, not in the law: its vector code would compute it always
+                    meff = 1.0 / (inv_m[i] + inv_m[j])
+                    ctan[c] = 2.0 * beta_t * np.sqrt(meff * kt)
+
+
+def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, tcp, delta, fn, inc, fx, fy, efr,
+                 evn, evt, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track):
+    """Pass 2 of _pair_range: the law for pairs k = c0 + c, 0 <= c < n, from pass 1's rows. Writes spring,
+    tcp, delta, fn, inc of pair k (as the module docstring says, open pairs included) and the rows fx, fy
+    (N, force on j; 0 for open pairs), efr, evn, evt (J, this step's energy increments, where tracked).
+
+    Branch-free: both sides of every test are computed and one is selected, so the loop becomes vector
+    instructions. Each selected value is the one the branch would compute (same operations, same order),
+    and the run-time switches (update, has_friction, beta_n > 0, ...) are the same for every pair. The
+    vectoriser checks at run time that the arrays do not overlap, and gives up beyond a number of them: with
+    one more output row (a flag for the overlap check, which is why that check is in _add_pairs) the loop
+    stayed scalar (tests/dem/test_kernels.py checks for packed instructions)."""
+    h00, h01, h10, h11 = Hm[0, 0], Hm[0, 1], Hm[1, 0], Hm[1, 1]
+    g00, g01, g10, g11 = Hdot[0, 0], Hdot[0, 1], Hdot[1, 0], Hdot[1, 1]
+    friction = FRICTION and has_friction
+    base = np.uint64(c0)
+    for cu in range(np.uint64(0), np.uint64(n)):
+        c = np.uint64(cu)
+        k = base + c
+        bx = h00 * dx[c] + h01 * dy[c]
+        by = h10 * dx[c] + h11 * dy[c]
+        rsum = rr[c]
         d2 = bx * bx + by * by
-        if not d2 < rr * rr:
-            inc[k] = 0
-            fpair_[kx] = 0.0  # a parallel build adds every listed pair
-            fpair_[kx + one] = 0.0
-            tcp[k] = 0.0
-            if update:
-                spring[k] = 0.0
-            continue
+        touch = d2 < rsum * rsum
         dist = np.sqrt(d2)
         inv_d = 1.0 / dist
         nx = bx * inv_d
         ny = by * inv_d
-        ov = rr - dist
-        if bad < 0 and ov > overlap_frac * min(r[i], r[j]):
-            bad = np.int64(k)
+        ov = rsum - dist
         fel = kn * ov
         fnt = fel
-        ftx = 0.0
-        fty = 0.0
+        ft = 0.0
         if update:
             # relative velocity of the contact points, affine part Hdot d included
             # spins enter only the tangential velocity (their part of dv . n is 0): dropped without friction
-            wr = w[i] * r[i] + w[j] * r[j] if FRICTION and has_friction else 0.0
-            dvx = v_[jx] - v_[ix] + g00 * dx + g01 * dy + wr * ny
-            dvy = v_[jx + one] - v_[ix + one] + g10 * dx + g11 * dy - wr * nx
-            vn = dvx * nx + dvy * ny
+            wrc = wr[c] if friction else 0.0
+            dvxc = dvx[c] + g00 * dx[c] + g01 * dy[c] + wrc * ny
+            dvyc = dvy[c] + g10 * dx[c] + g11 * dy[c] - wrc * nx
+            vn = dvxc * nx + dvyc * ny
             if DAMPING and beta_n > 0.0:
                 fnt = fel - cdamp[k] * vn
-                if fnt < 0.0:
-                    fnt = 0.0
+                fnt = 0.0 if fnt < 0.0 else fnt  # the dashpot may not pull
                 if ENERGY and track:
-                    e_vn -= (fnt - fel) * vn * dt
-            if FRICTION and has_friction:
+                    evn[c] = -((fnt - fel) * vn * dt) if touch else 0.0
+            if friction:
                 a_t = spring[k]
-                vt = dvy * nx - dvx * ny  # dv . t
+                vt = dvyc * nx - dvxc * ny  # dv . t
                 st = a_t - kt * vt * dt
                 cap = mu * fel
+                slide = abs(st) > cap
+                if ENERGY and track:
+                    efr[c] = (abs(st) - cap) * (a_t * np.sign(st) + cap) / (2.0 * kt) if touch and slide else 0.0
                 ft = st
-                if abs(st) > cap:
+                if DAMPING and beta_t > 0.0:
+                    ct = ctan[c]
+                    ft = st if slide else st - ct * vt  # no tangential dashpot while sliding
                     if ENERGY and track:
-                        e_fr += (abs(st) - cap) * (a_t * np.sign(st) + cap) / (2.0 * kt)
-                    st = np.copysign(cap, st)
-                    ft = st
-                elif DAMPING and beta_t > 0.0:
-                    meff = 1.0 / (inv_m[i] + inv_m[j])
-                    ct = 2.0 * beta_t * np.sqrt(meff * kt)
-                    ft -= ct * vt
-                    if ENERGY and track:
-                        e_vt += ct * vt * vt * dt
-                spring[k] = st
-                ftx = -ft * ny
-                fty = ft * nx
-        elif FRICTION and has_friction:
-            # static evaluation: the stored spring, no increment
-            ftx = -spring[k] * ny
-            fty = spring[k] * nx
-        fx = fnt * nx + ftx
-        fy = fnt * ny + fty
-        fpair_[kx] = fx
-        fpair_[kx + one] = fy
-        tc = nx * fty - ny * ftx
+                        evt[c] = ct * vt * vt * dt if touch and not slide else 0.0
+                st = np.copysign(cap, st) if slide else st
+                ft = st if slide else ft
+                spring[k] = st if touch else 0.0
+            elif not touch:
+                spring[k] = 0.0
+        elif friction:
+            ft = spring[k]  # static evaluation: the stored spring, no increment
+        ftx = -ft * ny if friction else 0.0
+        fty = ft * nx if friction else 0.0
+        fx[c] = fnt * nx + ftx if touch else 0.0
+        fy[c] = fnt * ny + fty if touch else 0.0
         if FRICTION:
-            tcp[k] = tc
-        delta[k] = ov
-        fn[k] = fnt
-        inc[k] = 1
-        m00 += fx * dx
-        m01 += fx * dy
-        m10 += fy * dx
-        m11 += fy * dy
+            tcp[k] = nx * fty - ny * ftx if touch else 0.0
+        elif not touch:
+            tcp[k] = 0.0
+        if touch:
+            delta[k] = ov
+            fn[k] = fnt
+        inc[k] = 1 if touch else 0
+
+
+def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_, tcp, delta, inc, F_, tq, beta_n,
+               beta_t, overlap_frac, has_friction, update, track, m00, m01, m10, m11, e_fr, e_vn, e_vt, bad):
+    """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: fpair[k] = (fx, fy)[c]; the moment
+    sums M_ab += f_a d_b, the energy sums and the first bad pair (a contact whose overlap delta exceeds
+    overlap_frac * rmin) carried through (returned, updated); SCATTER:
+    F, tq of both discs (PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
+    Open pairs add exact zeros, which leave every sum as it was (all start from 0.0, so none is -0.0); a
+    non-finite branch d (only a non-finite position gives one) makes M non-finite, open pair or not. fpair_,
+    F_: flat views of fpair, F."""
+    one = np.uint64(1)
+    k_endu = np.uint64(k_end)
+    base = np.uint64(c0)
+    energy = ENERGY and track and update
+    for cu in range(np.uint64(0), np.uint64(n)):
+        c = np.uint64(cu)
+        k = base + c
+        fxc = fx[c]
+        fyc = fy[c]
+        kx = k + k
+        fpair_[kx] = fxc
+        fpair_[kx + one] = fyc
+        m00 += fxc * dx[c]
+        m01 += fxc * dy[c]
+        m10 += fyc * dx[c]
+        m11 += fyc * dy[c]
+        if energy:
+            if DAMPING and beta_n > 0.0:
+                e_vn += evn[c]  # evn = -(...): the same bits as subtracting (...)
+            if FRICTION and has_friction:
+                e_fr += efr[c]
+                if DAMPING and beta_t > 0.0:
+                    e_vt += evt[c]
+        if bad < 0 and (inc[k] != 0) & (delta[k] > overlap_frac * rmin[c]):  # &: no branch on inc
+            bad = np.int64(k)
         if SCATTER:
+            if PREFETCH:
+                kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
+                if kd < k_endu:
+                    jd = np.uint64(pj[kd])
+                    prefetch(F_, jd + jd)
+                    if FRICTION:
+                        prefetch(tq, jd)
             # i before j, pairs in key order: integrate._block_forces's order
-            F_[ix] -= fx
-            F_[ix + one] -= fy
-            F_[jx] += fx
-            F_[jx + one] += fy
+            i = np.uint64(pi[k])
+            j = np.uint64(pj[k])
+            ix, jx = i + i, j + j
+            F_[ix] -= fxc
+            F_[ix + one] -= fyc
+            F_[jx] += fxc
+            F_[jx + one] += fyc
             if FRICTION:
+                tc = tcp[k]
                 tq[i] += tc
                 tq[j] += tc
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
-                      ERR_OVERLAP, FRICTION, N_PART, OK)
+                      ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES)
 from .neighbours import displacement2, rebuild, rebuild_due
 
 # Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
@@ -168,10 +168,10 @@ def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, t
 
 def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
                         inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                        jump_frac, energy, part, first_bad, cdl, ccode, cidx):
+                        jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx):
     """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
     discs, each block's net forces (_block_forces) and its kick. Scratch: see _run_block. Returns (code, index)."""
-    bad = pair_forces_into(part, first_bad, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
+    bad = pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                            tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
                            overlap_frac, has_friction, True, track, F, tq, M, energy)
     if bad >= 0:
@@ -266,7 +266,7 @@ def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
 
 def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                         jump_frac, energy, part, first_bad, cdl, ccode, cidx):
+                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
     kick. Same arithmetic and order as _forces_kick_blocks, and the same error precedence (any bad overlap
     first, then the first kick error in particle order). Returns (code, index)."""
@@ -281,7 +281,7 @@ def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, H
         sums = _pair_range(
             k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
             law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
-            F, tq)
+            F, tq, scr[0])
         first_bad[c] = _store_sums(sums, part, c)
         p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
         if FRICTION:
@@ -304,11 +304,16 @@ def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, H
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
                old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
-               law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out):
-    """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds].
+               law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, scr):
+    """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds];
+    scr: the pair kernel's scratch (contact.pair_scratch, one set per thread).
     Compiled by kernels.step_kernels(features): drift, forces_kick and pair_damping are that
     build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
     advanced and must be discarded by the caller."""
+    if not SWITCHES:
+        # frozen (kernels.Features.switches): constants, so the compiler drops the tests from every kernel below
+        has_friction = FRICTION
+        track = ENERGY
     kn = law[L_KN]
     # scratch, allocated once per block of steps (not per step): M^n for the boundary work; per block of
     # DISC_BLOCK discs (= PARTICLE_CHUNK particles): pair sums, first bad pair, drift maximum, kick results
@@ -345,7 +350,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
         code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
-                              has_friction, track, jump_frac, energy, part, first_bad, cdl, ccode, cidx)
+                              has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx)
         if code != OK:
             out[0] = code
             out[2] = p

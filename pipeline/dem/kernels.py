@@ -8,21 +8,23 @@ compile-time constants, so a build with a flag False has no code for that featur
 * damping=False: no normal/tangential dashpots, no Cundall local damping, no dashpot coefficients;
 * energy=False: no energy counters (no dissipation increments, no boundary work, no M^n copy).
 
-Two more compile-time flags are not features of the physics: SCATTER, set in serial builds, and PREFETCH
-(below). The general build (the three feature flags True, no prefetch) runs any scene and lets the run-time
-arguments decide; it is what Simulation.specialise = False uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
+Three more compile-time flags are not features of the physics: SCATTER, set in serial builds, PREFETCH
+(below), and SWITCHES (below). The general build (the three feature flags True, no prefetch, switches read at
+run time) runs any scene and lets the run-time arguments decide; it is what Simulation.specialise = False
+uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
-equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name
-that carries the feature tag and a hash of the sources compiled into them (a change to any of those files
-gives new cache entries, so a stale inlined callee can never be loaded; the first build in a process deletes
-the entries of other versions, prune_stale_cache).
+equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name that
+carries the feature tag and a hash of the sources compiled into them (a change to any of those files gives
+new cache entries, so a stale inlined callee can never be loaded; the first build in a process deletes the
+entries of other versions, prune_stale_cache).
 
-Which build a scene gets (Features.of_scene) follows measurement (``python -m pipeline bench
---specialisation``, README): friction and damping are compiled out when the law does not use them, but
-the energy counters stay compiled in (skipped at run time when a run does not track energy), because the
-build without them saved nothing measurable (and with the previous engine it was 26-29 % slower, which was
-never understood; SPECIALISE_ENERGY = True switches it on). Features.minimal gives the smallest build
-regardless.
+Which build a scene gets (Features.of_scene): friction, damping and the energy counters are compiled out
+when the law or the run does not use them, and its run-time switches are frozen (``switches`` False,
+contact.SWITCHES): has_friction and track are taken as the compiled friction and energy flags, so the step's
+kernels, the contact law's vector loop above all, have no run-time tests left (measured: README). The
+scene's build matches its law and track_energy by construction; a Features with frozen switches given as
+Simulation.specialise is checked against them. Features.minimal gives the smallest build with run-time
+switches.
 
 ``prefetch`` adds software prefetches to the pair loop (contact.PREFETCH, memory.py). They change no value,
 only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured: the step
@@ -52,8 +54,6 @@ from numba import njit
 
 from . import contact, integrate
 
-#: compile the energy counters out of runs that do not track energy (off: that build measured slower)
-SPECIALISE_ENERGY = False
 #: scenes of at least this many discs get the prefetching build (contact.PREFETCH; the measurement behind the
 #: threshold: module docstring)
 PREFETCH_MIN_PARTICLES = 32768
@@ -64,13 +64,14 @@ _SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py", "memory
 @dataclass(frozen=True)
 class Features:
     """What a step-loop build contains (compile-time). The general build: friction, damping and energy True,
-    prefetch False. A Simulation gets prefetch only through of_scene (specialise = True, the default); a
-    Features given as Simulation.specialise is used as it is."""
+    prefetch False, switches True. A Simulation gets prefetch and frozen switches through of_scene (specialise =
+    True, the default); a Features given as Simulation.specialise is used as it is (checked against the run)."""
     friction: bool = True  # tangential springs and spins
     damping: bool = True   # dashpots and local damping
     energy: bool = True    # energy bookkeeping
     parallel: bool = False  # numba parallel=True for the prange loops
     prefetch: bool = False  # software prefetch in the pair loop (large scenes; no effect on results)
+    switches: bool = True  # read has_friction and track at run time (False: they are friction and energy)
 
     @classmethod
     def minimal(cls, law, *, track_energy: bool, parallel: bool) -> "Features":
@@ -81,15 +82,18 @@ class Features:
 
     @classmethod
     def of_scene(cls, law, *, track_energy: bool, parallel: bool, n_particles: int = 0) -> "Features":
-        """The build a Simulation of ``n_particles`` discs uses for ``law``: minimal(), energy counters kept
-        unless SPECIALISE_ENERGY, prefetching from PREFETCH_MIN_PARTICLES discs on."""
+        """The build a Simulation of ``n_particles`` discs uses for ``law``: minimal() with its switches frozen,
+        prefetching from PREFETCH_MIN_PARTICLES discs on."""
         f = cls.minimal(law, track_energy=track_energy, parallel=parallel)
-        return cls(f.friction, f.damping, f.energy or not SPECIALISE_ENERGY, f.parallel,
-                   prefetch=n_particles >= PREFETCH_MIN_PARTICLES)
+        return cls(f.friction, f.damping, f.energy, f.parallel, prefetch=n_particles >= PREFETCH_MIN_PARTICLES,
+                   switches=False)
 
     def can_run(self, law) -> bool:
-        """True if this build computes ``law`` exactly (it keeps every feature the law uses)."""
+        """True if this build computes ``law`` exactly (it keeps every feature the law uses; with frozen
+        switches, friction exactly when the law has it)."""
         need = Features.minimal(law, track_energy=False, parallel=self.parallel)
+        if not self.switches and self.friction != need.friction:
+            return False
         return (self.friction or not need.friction) and (self.damping or not need.damping)
 
     @classmethod
@@ -98,8 +102,9 @@ class Features:
 
     @property
     def tag(self) -> str:
-        """e.g. 'F1D0E1P0M0' (friction, damping, energy, parallel, memory prefetch)."""
-        return "F%dD%dE%dP%dM%d" % (self.friction, self.damping, self.energy, self.parallel, self.prefetch)
+        """e.g. 'F1D0E1P0M0S0' (friction, damping, energy, parallel, memory prefetch, run-time switches)."""
+        return "F%dD%dE%dP%dM%dS%d" % (self.friction, self.damping, self.energy, self.parallel, self.prefetch,
+                                       self.switches)
 
 
 @dataclass(frozen=True)
@@ -133,8 +138,8 @@ def step_kernels(features: Features) -> Kernels:
 
 
 # a build's cache entry: <module>.<function>__<feature tag>_<source hash>-<line>.py<version>.{nbi,<n>.nbc}
-# (tags before the prefetch flag had no M digit)
-_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01](?:M[01])?_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
+# (tags before the prefetch flag had no M digit, before the switches flag no S digit)
+_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01](?:M[01])?(?:S[01])?_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
 
 
 def cache_dirs() -> list[pathlib.Path]:
@@ -179,7 +184,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
     # serial builds scatter forces in the pair loop; parallel ones scatter per block after it (no races)
     flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy,
-             "SCATTER": not features.parallel, "PREFETCH": features.prefetch}
+             "SCATTER": not features.parallel, "PREFETCH": features.prefetch, "SWITCHES": features.switches}
     tag = f"{features.tag}_{_ENGINE_HASH}"
     g_contact = {**vars(contact), **flags}
     g_integrate = {**vars(integrate), **flags}
@@ -194,7 +199,8 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
         return njit(cache=cache, parallel=features.parallel and has_prange, error_model="numpy")(f)
 
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
-    for name in ("_pair_range", "_zero_forces", "_block_pairs", "_store_sums", "_combine_blocks"):
+    for name in ("_gather_pairs", "_contact_law", "_add_pairs", "_pair_range", "pair_scratch", "_zero_forces",
+                 "_block_pairs", "_store_sums", "_combine_blocks"):
         g_contact[name] = g_integrate[name] = jit(getattr(contact, name), g_contact)
     pair_forces_into = jit(contact._pair_forces_into, g_contact, True)
     g_contact["_pair_forces_into"] = pair_forces_into

@@ -1,8 +1,8 @@
 """Software prefetch for the step kernels: fetch a cache line a few iterations before it is used.
 
-On scenes whose arrays far exceed the caches (256000 discs: ~80 MB touched per step) the pair loop waits on
-memory: its ~150 instructions per pair leave room for only two or three pairs in the core's window, so the
-hardware cannot run far enough ahead on its own. A prefetch asks for the line early. It reads nothing into a
+On scenes whose arrays far exceed the caches (256000 discs: ~80 MB touched per step) the pair kernel waits on
+memory: the second disc of each pair lies anywhere in the arrays, and the core's window holds too few pairs for
+the hardware to run far enough ahead on its own. A prefetch asks for the line early. It reads nothing into a
 register, writes nothing and never faults (whatever the address, also past an array's end), so it cannot change
 a result; it only costs an instruction, which is why kernels.Features turns it on for large scenes only
 (README, "Performance").

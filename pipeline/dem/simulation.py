@@ -10,7 +10,7 @@ import numpy as np
 
 from . import integrate as _int
 from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
-                      E_VISC_T, E_WORK, N_ENERGY, OK)
+                      E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
 from .measure import contact_stats, stress as _stress
 from .neighbours import allocate, grow
@@ -154,6 +154,7 @@ class Simulation:
         self._F = np.zeros((n, 2))
         self._tq = np.zeros(n)
         self._out = np.zeros(4, np.int64)
+        self._pair_scratch = pair_scratch(1)
         self.step = 0
         self._time_origin = 0.0
         self._step_origin = 0
@@ -233,10 +234,16 @@ class Simulation:
         parallel iff more than one thread is used."""
         parallel = self._threads_used() > 1
         if isinstance(self.specialise, Features):
-            if not self.specialise.can_run(self._law):
-                raise ValueError(f"the {self.specialise.tag} build cannot run {self._law}: it lacks a feature the "
-                                 f"law uses (set Simulation.specialise = True to pick the scene's build)")
-            return dataclasses.replace(self.specialise, parallel=parallel)
+            f = self.specialise
+            if not f.can_run(self._law):
+                lacks = not dataclasses.replace(f, switches=True).can_run(self._law)
+                what = "it lacks a feature the law uses" if lacks else "its frozen friction switch differs"
+                raise ValueError(f"the {f.tag} build cannot run {self._law}: {what} (set Simulation.specialise = "
+                                 f"True to pick the scene's build)")
+            if not f.switches and f.energy != bool(self.track_energy):
+                raise ValueError(f"the {f.tag} build has its energy switch frozen to {f.energy}, but track_energy "
+                                 f"is {bool(self.track_energy)}: set Features(switches=True) or match track_energy")
+            return dataclasses.replace(f, parallel=parallel)
         if not self.specialise:
             return Features.general(parallel=parallel)
         return Features.of_scene(self._law, track_energy=self.track_energy, parallel=parallel,
@@ -350,10 +357,14 @@ class Simulation:
             out[:] = 0
             nl = self._nl
             la = self._law_arr
-            self.kernels().run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I, self._F,
-                           self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(), self._fpair, self._tcp,
-                           self._delta, self._fn, self._inc, self._cdamp, la, ctrl, bool(la[2] > 0), self.track_energy,
-                           nl.skin, nl.r_max, self.dt, _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out)
+            sets = self._threads_used()  # the pair kernel's scratch: one set per thread
+            if self._pair_scratch.shape[0] != sets:
+                self._pair_scratch = pair_scratch(sets)
+            self.kernels().run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I,
+                                     self._F, self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(),
+                                     self._fpair, self._tcp, self._delta, self._fn, self._inc, self._cdamp, la, ctrl,
+                                     bool(la[2] > 0), self.track_energy, nl.skin, nl.r_max, self.dt,
+                                     _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out, self._pair_scratch)
             code = int(out[0])
             if code == OK:
                 return backup

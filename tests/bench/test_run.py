@@ -84,8 +84,8 @@ def test_prefetch_switch_picks_the_build(monkeypatch):
             sim = Simulation(pos, r, H, **KW)
             run.choose_prefetch(sim, choice)
             tags[rule, choice] = sim.features().tag
-    assert tags == {(10**9, "auto"): "F1D1E1P0M0", (10**9, "on"): "F1D1E1P0M1", (10**9, "off"): "F1D1E1P0M0",
-                    (1, "auto"): "F1D1E1P0M1", (1, "on"): "F1D1E1P0M1", (1, "off"): "F1D1E1P0M0"}
+    assert tags == {(10**9, "auto"): "F1D1E1P0M0S0", (10**9, "on"): "F1D1E1P0M1S0", (10**9, "off"): "F1D1E1P0M0S0",
+                    (1, "auto"): "F1D1E1P0M1S0", (1, "on"): "F1D1E1P0M1S0", (1, "off"): "F1D1E1P0M0S0"}
 
 
 def test_prefetch_with_specialisation_is_refused_before_any_work(capsys):

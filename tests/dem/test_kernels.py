@@ -8,7 +8,7 @@ import pytest
 
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
-from pipeline.dem import kernels
+from pipeline.dem import contact, kernels
 from pipeline.dem.kernels import Features, build, step_kernels
 
 from .helpers import KN, KT, RHO, THICK, assert_same_state
@@ -41,13 +41,29 @@ class TestFeatures:
         assert (f.friction, f.damping, f.energy, f.parallel) == (True, False, False, True)
         assert Features.minimal(FULL, track_energy=True, parallel=False) == Features.general(parallel=False)
         assert Features.minimal(ContactLaw(kn=KN, kt=0.0, friction=0.0), track_energy=False,
-                                parallel=False).tag == "F0D0E0P0M0"
+                                parallel=False).tag == "F0D0E0P0M0S1"
 
-    def test_scene_build_keeps_the_energy_counters(self, monkeypatch):
-        # the build without them measured slower (README); kernels.SPECIALISE_ENERGY switches it on
-        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E1P0M0"
-        monkeypatch.setattr(kernels, "SPECIALISE_ENERGY", True)
-        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E0P0M0"
+    def test_scene_build_freezes_its_switches(self):
+        assert Features.of_scene(UNDAMPED, track_energy=False, parallel=False).tag == "F1D0E0P0M0S0"
+        assert Features.of_scene(FULL, track_energy=True, parallel=True).tag == "F1D1E1P1M0S0"
+        assert Features.minimal(FULL, track_energy=True, parallel=False).switches
+        assert Features.general(parallel=False).switches and Features().switches
+
+    def test_a_build_with_frozen_switches_that_differ_from_the_run_is_refused(self):
+        pos, r, H = hex_scene(6, n_rows=6)
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FRICTIONLESS, dt=1e-6, track_energy=True)
+        sim.specialise = Features(switches=False)  # friction frozen on, the law has none
+        with pytest.raises(ValueError, match="F1D1E1P0M0S0 build cannot run .*frozen friction switch"):
+            sim.run(1, LOADING, record_every=1)
+        sim.specialise = Features(damping=False, switches=False)
+        with pytest.raises(ValueError, match="lacks a feature the law uses"):
+            sim.run(1, LOADING, record_every=1)
+        sim.specialise = Features(friction=False, energy=False, switches=False)
+        with pytest.raises(ValueError, match="energy switch frozen to False, but track_energy is True"):
+            sim.run(1, LOADING, record_every=1)
+        sim.track_energy = False
+        sim.run(1, LOADING, record_every=1)
+        assert sim.features().tag == "F0D1E0P0M0S0"
 
     def test_a_build_that_lacks_a_feature_the_law_uses_is_refused(self):
         assert Features(friction=False).can_run(FRICTIONLESS) and not Features(friction=False).can_run(FULL)
@@ -55,7 +71,7 @@ class TestFeatures:
         pos, r, H = hex_scene(6, n_rows=6)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
         sim.specialise = Features(friction=False)
-        with pytest.raises(ValueError, match="F0D1E1P0M0 build cannot run"):
+        with pytest.raises(ValueError, match="F0D1E1P0M0S1 build cannot run .*lacks a feature"):
             sim.run(1, LOADING, record_every=1)
 
     def test_simulation_uses_the_scene_build_unless_told_not_to(self):
@@ -74,7 +90,7 @@ class TestFeatures:
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
         assert not sim.features().prefetch
         monkeypatch.setattr(kernels, "PREFETCH_MIN_PARTICLES", sim.n_particles)
-        assert sim.features().prefetch and sim.features().tag == "F1D1E1P0M1"
+        assert sim.features().prefetch and sim.features().tag == "F1D1E1P0M1S0"
 
     def test_builds_are_made_once(self):
         f = Features(friction=False, damping=True, energy=True)
@@ -91,6 +107,24 @@ class TestSpecialisedEqualsGeneral:
         gen = _scene(law, specialise=False, track_energy=track)
         assert spec.features() == smallest != gen.features()
         assert_same_state(spec, gen)
+
+    @pytest.mark.parametrize("law,track", [(FRICTIONLESS, True), (UNDAMPED, False), (FULL, True)],
+                             ids=["frictionless", "undamped-no-energy", "full"])
+    def test_frozen_switches_give_the_same_results(self, law, track):
+        scene = _scene(law, specialise=True, track_energy=track)
+        assert not scene.features().switches
+        assert_same_state(scene, _scene(law, specialise=False, track_energy=track))
+
+    def test_pair_chunk_size_changes_nothing(self):
+        """Chunks of 7 pairs (block ranges split mid-way, many partial chunks) against the default."""
+        sims = []
+        for chunk in (contact.PAIR_CHUNK, 7):
+            sim = _scene(FULL, specialise=False, steps=0)
+            sim._pair_scratch = np.empty((1, contact.N_SCRATCH, chunk))
+            sim.run(600, LOADING, record_every=200)
+            assert sim._pair_scratch.shape[2] == chunk
+            sims.append(sim)
+        assert_same_state(*sims)
 
     def test_prefetching_build_gives_the_same_results(self):
         assert_same_state(_scene(FULL, specialise=Features(prefetch=True)), _scene(FULL, specialise=Features()))
@@ -142,18 +176,17 @@ class TestSpecialisedEqualsGeneral:
 
 
 
-def _native_text(asm, name):
-    """Machine code of the native (not the Python-wrapper) function ``name`` in a dispatcher's
-    inspect_asm() (linked callees included): its body from its label to its end marker."""
+#: the pair kernel's native functions (the compiler inlines some of them into _pair_range)
+_PAIR_KERNEL = ("_pair_range", "_gather_pairs", "_contact_law", "_add_pairs")
+
+
+def _pair_kernel_text(asm):
+    """Machine code of the pair kernel: every native function of _PAIR_KERNEL found in the assembly."""
     bodies = [m.group(1) for text in asm.values()
-              for m in re.finditer(r"^_ZN8pipeline3dem\S*%s\S*:\n(.*?)^\.Lfunc_end" % name, text, re.M | re.S)]
-    assert len(bodies) == 1, f"expected one native {name} in the assembly, found {len(bodies)}"
-    return bodies[0]
-
-
-def _native_lines(asm, name):
-    """Lines of machine code of the native function ``name`` (_native_text)."""
-    return len(_native_text(asm, name).splitlines())
+              for m in re.finditer(r"^_ZN8pipeline3dem\S*(?:%s)\S*:\n(.*?)^\.Lfunc_end" % "|".join(_PAIR_KERNEL),
+                                   text, re.M | re.S)]
+    assert bodies, "no native pair kernel in the assembly"
+    return "\n".join(bodies)
 
 
 class TestCodeIsLeftOut:
@@ -180,8 +213,8 @@ class TestCodeIsLeftOut:
         sim.set_law(UNDAMPED)
         assert np.all(sim._cdamp[:sim._nl.n_pairs] == 0.0)
 
-    # measured: friction -18 %, damping -11 %, energy -7 % of the contact law's native code (_pair_range)
-    @pytest.mark.parametrize("off,most", [("friction", 0.9), ("damping", 1.0), ("energy", 1.0)])
+    # the native code of the contact law (_PAIR_KERNEL) is smaller without each feature
+    @pytest.mark.parametrize("off,most", [("friction", 0.95), ("damping", 1.0), ("energy", 1.0)])
     def test_smaller_machine_code(self, off, most):
         pos, r, H = hex_scene(6, n_rows=6)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
@@ -190,7 +223,7 @@ class TestCodeIsLeftOut:
             k = build(f, cache=False)  # cached code cannot be inspected
             sim.kernels = lambda: k
             sim._static_forces_now()  # compiles k.pair_forces on the scene's arguments
-            sizes[f.tag] = _native_lines(k.pair_forces.inspect_asm(), "_pair_range")
+            sizes[f.tag] = len(_pair_kernel_text(k.pair_forces.inspect_asm()).splitlines())
         general, spec = sizes.values()
         assert spec < most * general, sizes
 
@@ -204,26 +237,44 @@ class TestCodeIsLeftOut:
             k = build(Features(prefetch=prefetch), cache=False)
             sim.kernels = lambda: k
             sim._static_forces_now()
-            counts[prefetch] = _native_text(k.pair_forces.inspect_asm(), "_pair_range").count("prefetch")
-        # 16 prefetches in the source (contact._pair_range, full law, serial build); the compiler may copy some
-        assert counts[False] == 0 and counts[True] >= 16, counts
+            counts[prefetch] = _pair_kernel_text(k.pair_forces.inspect_asm()).count("prefetch")
+        # 10 prefetches in the source (contact._gather_pairs and _add_pairs, full law, serial build); the
+        # compiler may copy some
+        assert counts[False] == 0 and counts[True] >= 10, counts
+
+    @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
+    @pytest.mark.parametrize("features", [Features(), Features(parallel=True), Features(friction=False),
+                                          Features(energy=False, switches=False)],
+                             ids=lambda f: f.tag)
+    def test_the_contact_law_is_vector_code(self, features):
+        """contact._contact_law's loop must become packed instructions (one more array in it measured scalar
+        code: the vectoriser gives up when it has too many arrays to check for overlap)."""
+        pos, r, H = hex_scene(6, n_rows=6)
+        law = FULL if features.friction else FRICTIONLESS
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, track_energy=features.energy)
+        k = build(features, cache=False)
+        sim.kernels = lambda: k
+        sim.run(2, LOADING, record_every=2)  # compiles k.run_block: the step loop's copy of the kernel
+        text = _pair_kernel_text(k.run_block.inspect_asm())
+        assert re.search(r"\bv?sqrtpd\b", text) and re.search(r"\bv?divpd\b", text)
 
 
 class TestCachePrune:
     def test_removes_only_other_source_versions(self, tmp_path, monkeypatch):
         current, other = kernels._ENGINE_HASH, "0123456789"
         assert current != other
-        names = [f"integrate._run_block__F1D1E1P0M0_{current}-261.py311.nbi",
-                 f"integrate._run_block__F1D1E1P0M1_{current}-261.py311.1.nbc",
+        names = [f"integrate._run_block__F1D1E1P0M0S0_{current}-261.py311.nbi",
+                 f"integrate._run_block__F1D1E1P0M1S1_{current}-261.py311.1.nbc",
                  "neighbours.rebuild-318.py311.nbi",  # numba's own entry (no build tag): numba manages it
                  f"notes_{other}.txt",
                  f"contact._pair_range__F0D1E1P1M0_{other}-140.py311.nbi",
                  f"contact._pair_range__F0D1E1P1M1_{other}-140.py311.2.nbc",
+                 f"contact._pair_range__F0D1E1P1M1S0_{other}-140.py311.2.nbc",
                  f"contact._pair_range__F0D1E1P1_{other}-140.py311.2.nbc"]  # tag without the prefetch digit
         for n in names:
             (tmp_path / n).write_bytes(b"x")
         monkeypatch.setattr(kernels, "cache_dirs", lambda: [tmp_path])
-        assert kernels.prune_stale_cache() == 3
+        assert kernels.prune_stale_cache() == 4
         assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:4])
 
     def test_finds_numbas_folder_under_numba_cache_dir(self, tmp_path, monkeypatch):
