@@ -1,4 +1,5 @@
-"""Contact law against analytic answers (head-on impact, press and shear) and periodic invariance."""
+"""Contact law against analytic answers (head-on impact, press and shear), periodic invariance, and an
+independent NumPy implementation of the whole law over many pairs."""
 import numpy as np
 import pytest
 
@@ -189,3 +190,101 @@ def test_boundary_and_corner_contacts_equal_interior(shear):
         np.testing.assert_allclose(got[2], ref[2], rtol=0, atol=1e-10 * scale)
         np.testing.assert_allclose(got[3], ref[3], rtol=1e-10)
         np.testing.assert_allclose(got[4], ref[4], rtol=0, atol=1e-10 * np.abs(ref[4]).max())
+
+
+def _numpy_law(s, img, v, w, r, m, H, Hdot, i, j, T, spring, law, dt):
+    """The contact law of contact.py's module docstring written out in NumPy over all pairs at once, as an
+    independent reference: per-pair force on j, n x f, overlap, normal force, contact flag, new spring, net
+    F and tq per disc, the moment M = sum f (x) d and the step's friction / viscous energy increments."""
+    d = (s[j] - s[i]) + (T + img[j] - img[i])
+    b = d @ H.T
+    dist = np.hypot(b[:, 0], b[:, 1])
+    rr = r[i] + r[j]
+    touch = dist < rr
+    n = b / dist[:, None]
+    t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    ov = rr - dist
+    dv = v[j] - v[i] + d @ Hdot.T - (w[i] * r[i] + w[j] * r[j])[:, None] * t
+    vn = (dv * n).sum(1)
+    vt = (dv * t).sum(1)
+    meff = m[i] * m[j] / (m[i] + m[j])
+    fel = law.kn * ov
+    fnt = np.maximum(fel - 2 * law.normal_damping * np.sqrt(meff * law.kn) * vn, 0.0)
+    trial = spring - law.kt * vt * dt
+    cap = law.friction * fel
+    slide = np.abs(trial) > cap
+    ct = 2 * law.tangential_damping * np.sqrt(meff * law.kt)
+    new_spring = np.where(slide, np.sign(trial) * cap, trial)
+    ft = np.where(slide, new_spring, trial - ct * vt)
+    f = fnt[:, None] * n + ft[:, None] * t
+    f[~touch] = 0.0
+    tc = np.where(touch, n[:, 0] * f[:, 1] - n[:, 1] * f[:, 0], 0.0)
+    F = np.zeros_like(s)
+    tq = np.zeros(len(r))
+    np.add.at(F, i, -f)
+    np.add.at(F, j, f)
+    np.add.at(tq, i, -r[i] * tc)
+    np.add.at(tq, j, -r[j] * tc)
+    e_fr = np.sum(((np.abs(trial) - cap) * (spring * np.sign(trial) + cap) / (2 * law.kt))[touch & slide])
+    e_vn = -np.sum(((fnt - fel) * vn * dt)[touch])
+    e_vt = np.sum((ct * vt * vt * dt)[touch & ~slide])
+    return dict(fpair=f, tcp=tc, delta=ov[touch], fn=fnt[touch], inc=touch.astype(np.uint8),
+                spring=np.where(touch, new_spring, 0.0), F=F, tq=tq, M=f.T @ d, energy=(e_fr, e_vn, e_vt))
+
+
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "parallel"])
+def test_pair_forces_match_an_independent_numpy_law(parallel):
+    """One force evaluation of a 256-disc scene under shear, with every branch of the law taken by some pair
+    (open pairs, sticking and sliding springs, a clipped dashpot, tangential damping), against _numpy_law."""
+    from pipeline.bench.scene import hex_scene
+    from pipeline.dem.contact import E_VISC_N, E_VISC_T
+    pos, r, H = hex_scene(16, n_rows=16, seed=3, overlap=0.01)
+    r = np.asarray(r, float)
+    H = np.asarray(H, float)
+    s, img, nl, work = _pair_scene(pos, r, H, skin=0.3 * r.mean())
+    npair = nl.meta[0]
+    rng = np.random.default_rng(7)
+    v = rng.normal(0.0, 0.05, (len(r), 2))
+    v[::17] *= 100.0  # fast discs: their separating contacts' dashpots exceed the spring (clipped to 0)
+    w = rng.normal(0.0, 20.0, len(r))
+    Hdot = np.array([[0.0, 0.0], [0.0, -2.0 * H[1, 1]]])
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.3, tangential_damping=0.2)
+    m = RHO * np.pi * r ** 2 * THICK
+    i, j, T = nl.i[:npair], nl.j[:npair], nl.T[:npair]
+    d = (s[j] - s[i]) + (T + img[j] - img[i])
+    ov = r[i] + r[j] - np.hypot(*(d @ H.T).T)
+    nl.spring[:npair] = rng.uniform(-1.5, 1.5, npair) * law.friction * KN * np.abs(ov)  # a third beyond the cap
+    spring0 = nl.spring[:npair].copy()
+    dt = 1e-6
+    ref = _numpy_law(s, img, v, w, r, m, H, Hdot, i, j, T, spring0, law, dt)
+    touch = ref["inc"] == 1
+    assert 0.2 * npair < touch.sum() < npair - 20  # open pairs and contacts both
+    k = step_kernels(Features.general(parallel=parallel))
+    k.pair_damping(npair, nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
+    F, tq = np.full((len(r), 2), np.nan), np.full(len(r), np.nan)
+    bad = k.pair_forces(npair, nl.i, nl.j, nl.T, s, img, v, w, r, 1.0 / m, H, Hdot, nl.spring, work["fpair"],
+                        work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"], law.kn, law.kt,
+                        law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, True, True, True,
+                        F, tq, work["M"], work["energy"])
+    if parallel:  # a parallel build's pair_forces leaves F, tq to assemble
+        k.assemble(npair, nl.i, nl.j, nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
+    assert bad == -1
+    fscale = KN * np.abs(ov).max()
+    np.testing.assert_array_equal(work["inc"][:npair], ref["inc"])
+    np.testing.assert_allclose(work["fpair"][:npair], ref["fpair"], rtol=0, atol=1e-12 * fscale)
+    np.testing.assert_allclose(work["tcp"][:npair], ref["tcp"], rtol=0, atol=1e-12 * fscale)
+    np.testing.assert_allclose(work["delta"][:npair][touch], ref["delta"], rtol=0, atol=1e-13 * r.max())
+    np.testing.assert_allclose(work["fn"][:npair][touch], ref["fn"], rtol=0, atol=1e-12 * fscale)
+    np.testing.assert_allclose(nl.spring[:npair], ref["spring"], rtol=0, atol=1e-12 * fscale)
+    np.testing.assert_allclose(F, ref["F"], rtol=0, atol=1e-11 * fscale)
+    np.testing.assert_allclose(tq, ref["tq"], rtol=0, atol=1e-11 * fscale * r.max())
+    np.testing.assert_allclose(work["M"], ref["M"], rtol=1e-10)
+    got = work["energy"][[E_FRICTION, E_VISC_N, E_VISC_T]]
+    np.testing.assert_allclose(got, ref["energy"], rtol=1e-10)
+    # every branch was exercised: sliding and sticking contacts, a dashpot clipped to zero force
+    spring_new = ref["spring"][touch]
+    cap = law.friction * KN * ref["delta"]
+    sliding = np.isclose(np.abs(spring_new), cap, rtol=1e-12)
+    assert 0 < sliding.sum() < touch.sum()
+    assert (ref["fn"] == 0.0).any() and (ref["fn"] > 0.0).any()
+    assert min(ref["energy"]) > 0.0
