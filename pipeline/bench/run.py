@@ -49,7 +49,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--specialisation", action="store_true",
                         help="time scene-specialised against general kernels for frictionless, undamped and "
                              "no-energy variants of the contact law (features.py)")
-    parser.add_argument("--repeats", type=int, default=3, help="with --specialisation: best of this many (3)")
+    parser.add_argument("--no-energy", action="store_true",
+                        help="run without the energy counters (the pipeline keeps them; LAMMPS keeps none, so this "
+                             "is the like-for-like step)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="best of this many timed runs of --steps steps (3): ours continues the same run, "
+                             "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
+                             "machine load")
 
 
 # ---------------------------------------------------------------------------------------------- scene
@@ -186,6 +192,8 @@ def bench(args, log=lambda m: None) -> dict:
     from stages.biaxial import loading_schedule
     from stages.common import contact_law, simulation_kwargs
 
+    if int(args.repeats) < 1:
+        raise ValueError(f"--repeats must be at least 1 (got {args.repeats})")
     cfg = load_config(args.config)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
@@ -193,6 +201,7 @@ def bench(args, log=lambda m: None) -> dict:
     sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
                      spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
     sim.threads = int(args.threads)
+    sim.track_energy = not args.no_energy
     choose_prefetch(sim, args.prefetch)
     sched = loading_schedule(cfg)
     control = loading_control(cfg)
@@ -201,30 +210,46 @@ def bench(args, log=lambda m: None) -> dict:
         sim.run(args.warmup, control, record_every=args.warmup)
     t_warm = time.perf_counter() - t0
     rb0 = int(sim._nl.meta[2])
-    t0 = time.perf_counter()
-    sim.run(args.steps, control, record_every=args.steps)
-    el = time.perf_counter() - t0
+    repeats = int(args.repeats)
+    ours, theirs = [], []
+    lm = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sim.run(args.steps, control, record_every=args.steps)
+        ours.append((time.perf_counter() - t0) / args.steps)
+        if args.vs_lammps:
+            lm = _lammps(cfg, sc, sched, args)
+            theirs.append(float(lm["lammps_ms_per_step"]))
+    el = min(ours) * args.steps  # best run: the least disturbed by other work on the machine
     n = sim.n_particles
     res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads), build=sim.features().tag,
-               ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
+               track_energy=sim.track_energy, repeats=repeats, ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
+               ms_per_step_runs=[x * 1e3 for x in ours],
                ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
                warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
                peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                axial_strain_rate_per_s=sched["rate"], scene=how)
     if args.vs_lammps:
-        from pipeline.bench.lammps import run_lammps
-        c = cfg.contact
-        lm = run_lammps(sc["positions"], sc["radii"], sc["cell"], density=cfg.scene.density,
-                        thickness=cfg.scene.thickness, kn=c.kn, kt=c.kn * c.kt_over_kn, friction=c.friction,
-                        normal_damping=c.normal_damping, dt=cfg.integration.dt, axial_strain_rate=sched["rate"],
-                        steps=int(args.steps), warmup=int(args.warmup), threads=1,
-                        skin=cfg.integration.skin_ratio * cfg.scene.d50)
-        res["lammps_ms_per_step"] = float(lm["lammps_ms_per_step"])
+        res["lammps_ms_per_step"] = min(theirs)
+        res["lammps_ms_per_step_runs"] = theirs
         res["lammps_neighbour_builds"] = lm.get("lammps_neighbour_builds")
         res["lammps_version"] = lm.get("lammps_version")
         res["ratio"] = res["ms_per_step"] / res["lammps_ms_per_step"]
+        # the ratio of medians: how far the best-of ratio can be trusted on a busy machine
+        res["ratio_median"] = float(np.median(ours) * 1e3 / np.median(theirs))
     return res
+
+
+def _lammps(cfg, sc, sched, args) -> dict:
+    """One LAMMPS run of the bench scene (lammps.run_lammps: same discs, law, dt, skin and loading)."""
+    from pipeline.bench.lammps import run_lammps
+    c = cfg.contact
+    return run_lammps(sc["positions"], sc["radii"], sc["cell"], density=cfg.scene.density,
+                      thickness=cfg.scene.thickness, kn=c.kn, kt=c.kn * c.kt_over_kn, friction=c.friction,
+                      normal_damping=c.normal_damping, dt=cfg.integration.dt, axial_strain_rate=sched["rate"],
+                      steps=int(args.steps), warmup=int(args.warmup), threads=1,
+                      skin=cfg.integration.skin_ratio * cfg.scene.d50)
 
 
 def main(args) -> int:
@@ -252,12 +277,17 @@ def main(args) -> int:
 def _print_result(res: dict) -> None:
     print(f"scene: {res['particles']} discs ({res['scene']}), {res['pairs']} listed pairs, "
           f"{res['contacts']} contacts; axial rate {res['axial_strain_rate_per_s']:.3g} /s")
-    print(f"ours:   {res['ms_per_step']:.4f} ms/step  {res['particle_steps_per_s']:.3g} particle-steps/s  "
+    print(f"ours:   {res['ms_per_step']:.4f} ms/step (best of {res['repeats']}: "
+          f"{', '.join(f'{x:.4f}' for x in res['ms_per_step_runs'])})")
+    print(f"        {res['particle_steps_per_s']:.3g} particle-steps/s  "
           f"({res['ns_per_pair']:.1f} ns per listed pair)  threads {res['threads']}  "
-          f"steps {res['steps']} (+{res['warmup_steps']} warm-up)  build {res['build']}")
+          f"steps {res['steps']} (+{res['warmup_steps']} warm-up)  build {res['build']}"
+          + ("" if res["track_energy"] else "  (no energy counters)"))
     print(f"        neighbour rebuilds {res['neighbour_rebuilds']}  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
           f"engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:
-        print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (1 process, {res['lammps_version']}), "
+        print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (best of "
+              f"{', '.join(f'{x:.4f}' for x in res['lammps_ms_per_step_runs'])}; 1 process, {res['lammps_version']}), "
               f"neighbour builds {res['lammps_neighbour_builds']}")
-        print(f"ratio ours/LAMMPS: {res['ratio']:.3f}")
+        print(f"ratio ours/LAMMPS: {res['ratio']:.3f} (best of {res['repeats']} runs each; "
+              f"ratio of the medians {res['ratio_median']:.3f})")

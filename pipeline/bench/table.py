@@ -1,8 +1,9 @@
 """Regenerate the benchmark table of RESULTS.md: ``python -m pipeline.bench.table [N ...]``.
 
 Each row runs three fresh processes back to back (so peak memory is per run): ours at 1 thread together
-with LAMMPS (``--vs-lammps``, one process, same scene), then ours at 2 threads. Timings on a shared
-machine are noisy: compare the ratios within a row. Also times the engine's compilation from a cold
+with LAMMPS (``--vs-lammps``, one process, same scene), then ours at 2 threads. Each time is the best of
+bench's default three runs (``--repeats``; ours and LAMMPS alternate). Timings on a shared machine are
+noisy: compare the ratios within a row. Also times the engine's compilation from a cold
 numba cache (NUMBA_CACHE_DIR = an empty temporary folder).
 """
 from __future__ import annotations

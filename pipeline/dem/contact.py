@@ -56,11 +56,13 @@ PREFETCH_DISCS_AHEAD = 32
 PREFETCH_PAIRS_AHEAD = 64
 
 # _pair_range works in chunks of PAIR_CHUNK pairs through a scratch array (N_SCRATCH, PAIR_CHUNK) per thread:
-# rows written by the gather pass (S_DX .. S_CTAN) and by the law (S_FX .. S_EVT); 1024 measured as fast as
-# 2048 and faster than 256 at 4000 discs (a chunk's fixed costs), and it keeps the scratch (104 kB) in L2
-S_DX, S_DY, S_RR, S_RMIN, S_DVX, S_DVY, S_WR, S_CTAN, S_FX, S_FY, S_EFR, S_EVN, S_EVT = range(13)
-N_SCRATCH = 13
-PAIR_CHUNK = 1024
+# rows written by the gather pass (S_DX .. S_CTAN) and by the law (S_FX .. S_FN); 1024 measured as fast as
+# 2048 and faster than 256 at 4000 discs (a chunk's fixed costs), and it keeps the scratch (132 kB) in L2
+S_DX, S_DY, S_RR, S_RMIN, S_DVX, S_DVY, S_WR, S_CTAN, S_FX, S_FY, S_EFR, S_EVN, S_EVT, S_TC, S_OV, S_FN = range(16)
+N_SCRATCH = 16
+# 1024 + 8: rows 8 kB apart map the same c of every row to one L1 set; 64 bytes more per row spread them
+# (measured 3 % of the step at 4000 discs against 1024, in one process)
+PAIR_CHUNK = 1032
 # scratch sets of a one-off pair_forces call in a parallel build (its thread count is not known there): at most
 # this many threads share its blocks, and its scratch stays under 1 MB
 ONE_OFF_SETS = 8
@@ -80,7 +82,8 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     SCATTER builds (serial) also set F (N, 2) N and tq (N,) N m, the net force and torque per disc, equal bit
     for bit to integrate._assemble's (each disc's pairs are added in key order, starting from 0.0); else untouched.
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
-    Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
+    Every output above is written (the step loop's _pair_forces_into writes some of them on a block's last
+    step only). Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
     Determinism: every pair writes only its own slots (and, in SCATTER builds, which are serial, its two
     discs' F and tq); the sums (M, energies) are taken per block and the block sums are added in block order,
@@ -92,7 +95,7 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     return _pair_forces_into(
         np.empty((n_blocks, N_PART)), np.empty(n_blocks, np.int64), pair_scratch(sets), npair,
         pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n,
-        beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy)
+        beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy, True)
 
 
 def pair_scratch(sets):
@@ -103,10 +106,11 @@ def pair_scratch(sets):
 
 def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                       tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update,
-                      track, F, tq, M, energy):
+                      track, F, tq, M, energy, store):
     """_pair_forces with its scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
     ceil(N / DISC_BLOCK) (the step loop allocates them once per block of steps, not per step), scr from
-    pair_scratch (the Simulation keeps one)."""
+    pair_scratch (the Simulation keeps one). store=False leaves out the per-pair outputs that nothing reads
+    before the block's last step (_add_pairs says which)."""
     if SCATTER:
         _zero_forces(F, tq)
     # set t runs blocks t, t + sets, ... (one set per thread); a serial build runs them all in order, with one
@@ -116,7 +120,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
                 k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t])
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store)
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER and FRICTION:
         for p in range(s.shape[0]):
@@ -187,7 +191,7 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
 
 
 def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr):
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr, store):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
     SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order).
@@ -206,17 +210,19 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     # the scratch rows as separate arrays: the vectoriser checks that arrays do not overlap at run time
     dx, dy, rr, rmin, dvx, dvy, wr, ctan = scr[S_DX], scr[S_DY], scr[S_RR], scr[S_RMIN], scr[S_DVX], \
         scr[S_DVY], scr[S_WR], scr[S_CTAN]
-    fx, fy, efr, evn, evt = scr[S_FX], scr[S_FY], scr[S_EFR], scr[S_EVN], scr[S_EVT]
+    fx, fy, efr, evn, evt, tc, ov, fnr = scr[S_FX], scr[S_FY], scr[S_EFR], scr[S_EVN], scr[S_EVT], scr[S_TC], \
+        scr[S_OV], scr[S_FN]
     chunk = scr.shape[1]  # PAIR_CHUNK from pair_scratch; the rows' own length, so no chunk can overrun them
     for c0 in range(k0, k1, chunk):
         n = min(chunk, k1 - c0)
         _gather_pairs(c0, n, k1, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
                       kt, beta_t, has_friction, update)
-        _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, tcp, delta, fn, inc, fx, fy,
-                     efr, evn, evt, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
+        _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, inc, fx, fy, efr, evn, evt,
+                     tc, ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
         m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _add_pairs(
-            c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_, tcp, delta, inc, F_, tq, beta_n, beta_t,
-            overlap_frac, has_friction, update, track, m00, m01, m10, m11, e_fr, e_vn, e_vt, bad)
+            c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc, F_, tq,
+            beta_n, beta_t, overlap_frac, has_friction, update, track, store, m00, m01, m10, m11, e_fr, e_vn, e_vt,
+            bad)
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad
 
 
@@ -271,11 +277,13 @@ def _gather_pairs(c0, n, k_end, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, r
                     ctan[c] = 2.0 * beta_t * np.sqrt(meff * kt)
 
 
-def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, tcp, delta, fn, inc, fx, fy, efr,
-                 evn, evt, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track):
-    """Pass 2 of _pair_range: the law for pairs k = c0 + c, 0 <= c < n, from pass 1's rows. Writes spring,
-    tcp, delta, fn, inc of pair k (as the module docstring says, open pairs included) and the rows fx, fy
-    (N, force on j; 0 for open pairs), efr, evn, evt (J, this step's energy increments, where tracked).
+def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, inc, fx, fy, efr, evn, evt, tc,
+                 ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track):
+    """Pass 2 of _pair_range: the law for pairs k = c0 + c, 0 <= c < n, from pass 1's rows. Writes spring
+    and inc of pair k (as the module docstring says, open pairs included) and the rows fx, fy (N, force on j;
+    0 for open pairs), efr, evn, evt (J, this step's energy increments, where tracked), tc (n x f, with
+    friction; 0 for open pairs), ov (m, r_i + r_j - |b|, any sign) and fnr (N, the normal force; meaningful
+    for contacts only), which _add_pairs copies to the pair arrays.
 
     Branch-free: both sides of every test are computed and one is selected, so the loop becomes vector
     instructions. Each selected value is the one the branch would compute (same operations, same order),
@@ -299,8 +307,8 @@ def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp,
         inv_d = 1.0 / dist
         nx = bx * inv_d
         ny = by * inv_d
-        ov = rsum - dist
-        fel = kn * ov
+        ovc = rsum - dist
+        fel = kn * ovc
         fnt = fel
         ft = 0.0
         if update:
@@ -341,21 +349,25 @@ def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp,
         fx[c] = fnt * nx + ftx if touch else 0.0
         fy[c] = fnt * ny + fty if touch else 0.0
         if FRICTION:
-            tcp[k] = nx * fty - ny * ftx if touch else 0.0
-        elif not touch:
-            tcp[k] = 0.0
-        if touch:
-            delta[k] = ov
-            fn[k] = fnt
+            tc[c] = nx * fty - ny * ftx if touch else 0.0
+        ov[c] = ovc
+        fnr[c] = fnt
         inc[k] = 1 if touch else 0
 
 
-def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_, tcp, delta, inc, F_, tq, beta_n,
-               beta_t, overlap_frac, has_friction, update, track, m00, m01, m10, m11, e_fr, e_vn, e_vt, bad):
-    """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: fpair[k] = (fx, fy)[c]; the moment
-    sums M_ab += f_a d_b, the energy sums and the first bad pair (a contact whose overlap delta exceeds
-    overlap_frac * rmin) carried through (returned, updated); SCATTER:
-    F, tq of both discs (PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
+def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc,
+               F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, m00, m01, m10, m11, e_fr,
+               e_vn, e_vt, bad):
+    """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: the moment sums M_ab += f_a d_b,
+    the energy sums and the first bad pair (a contact whose overlap delta exceeds overlap_frac * rmin) carried
+    through (returned, updated); SCATTER: F, tq of both discs (PREFETCH: the second disc's lines
+    PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
+    Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
+    for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
+    without, only what a parallel build's force gather reads (fpair, tcp), and nothing in a serial build:
+    they are read only after a block of steps (records, state, snapshots), so the step loop stores them on
+    its last step (against storing every step, measured 5 % of the step at 4000 discs, 8 % at 64000 and
+    17 % at 256000, where the pair arrays are streamed from memory: README).
     Open pairs add exact zeros, which leave every sum as it was (all start from 0.0, so none is -0.0); a
     non-finite branch d (only a non-finite position gives one) makes M non-finite, open pair or not. fpair_,
     F_: flat views of fpair, F."""
@@ -368,9 +380,17 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_
         k = base + c
         fxc = fx[c]
         fyc = fy[c]
-        kx = k + k
-        fpair_[kx] = fxc
-        fpair_[kx + one] = fyc
+        if store or not SCATTER:
+            kx = k + k
+            fpair_[kx] = fxc
+            fpair_[kx + one] = fyc
+            if FRICTION:
+                tcp[k] = tc[c]
+            elif inc[k] == 0:
+                tcp[k] = 0.0
+        if store and inc[k] != 0:
+            delta[k] = ov[c]
+            fn[k] = fnr[c]
         m00 += fxc * dx[c]
         m01 += fxc * dy[c]
         m10 += fyc * dx[c]
@@ -382,7 +402,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_
                 e_fr += efr[c]
                 if DAMPING and beta_t > 0.0:
                     e_vt += evt[c]
-        if bad < 0 and (inc[k] != 0) & (delta[k] > overlap_frac * rmin[c]):  # &: no branch on inc
+        if bad < 0 and (inc[k] != 0) & (ov[c] > overlap_frac * rmin[c]):  # &: no branch on inc
             bad = np.int64(k)
         if SCATTER:
             if PREFETCH:
@@ -401,7 +421,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, fpair_
             F_[jx] += fxc
             F_[jx + one] += fyc
             if FRICTION:
-                tc = tcp[k]
-                tq[i] += tc
-                tq[j] += tc
+                tcc = tc[c]
+                tq[i] += tcc
+                tq[j] += tcc
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

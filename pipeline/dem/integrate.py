@@ -9,7 +9,8 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
    (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
 3. neighbour list rebuilt if the skin could have been closed (neighbours.needs_rebuild);
 4. contact forces at n+1 (the contact law of contact._pair_range; tangential increments and dashpots use
-   v^{n+1/2});
+   v^{n+1/2}); the per-pair outputs that only a block's end reads (forces, overlaps) are stored on the
+   block's last step;
 5. net force per particle, added in key order, Cundall local damping, kick
    v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
 Steps 4-5 (forces_kick): serial builds scatter each pair's force as it is computed and kick a chunk of
@@ -127,60 +128,107 @@ def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
     return m2
 
 
-def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac):
+def _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac, raw_torque):
     """v += (F + F_local)/m dt (and spins), F_local = -alpha |F| sign(v), for particles p0 <= p < p1;
-    returns (local-damping energy, code, particle)."""
+    raw_torque: tq holds the sums of n x f, which the kick first turns into torques, tq = -r tq (in the same
+    pass: one sweep over tq and r less);
+    returns (local-damping energy, code, particle): the first particle (in index order) whose new velocity
+    or spin is not finite, or that would move more than jump_frac of its radius in a step (_kick_fails).
+
+    Loops without early exits, so that they become vector code (the checks are OR-ed into one flag and
+    only a failing range is searched again; the velocities of a failed step are discarded by the caller).
+    The loop that sums the local-damping energy (in particle order: x, y, spin) stays scalar; the compiler
+    would not split one loop with that sum under a run-time test into two (measured 2 x slower)."""
     # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
     F_, v_ = F.reshape(-1), v.reshape(-1)
     jump_rate = jump_frac / dt  # 1/s: a disc may move at most jump_frac of its radius per step
+    damp = DAMPING and alpha > 0.0
+    spin = FRICTION and has_friction
     dl = 0.0
-    for pu in range(np.uint64(p0), np.uint64(p1)):
-        p = np.uint64(pu)
-        for a in range(np.uint64(2)):
-            xa = p + p + np.uint64(a)
-            f = F_[xa]
-            vo = v_[xa]
-            fl = 0.0
-            if DAMPING and alpha > 0.0:
-                fl = -alpha * abs(f) * np.sign(vo)
-            vn = vo + (f + fl) * inv_m[p] * dt
-            v_[xa] = vn
-            if ENERGY and DAMPING and track and alpha > 0.0:
-                dl -= fl * 0.5 * (vo + vn) * dt
-        if FRICTION and has_friction:
-            t = tq[p]
-            wo = w[p]
-            tl = 0.0
-            if DAMPING and alpha > 0.0:
-                tl = -alpha * abs(t) * np.sign(wo)
-            wn = wo + (t + tl) * inv_I[p] * dt
-            w[p] = wn
-            if ENERGY and DAMPING and track and alpha > 0.0:
-                dl -= tl * 0.5 * (wo + wn) * dt
-        vx, vy = v_[p + p], v_[p + p + np.uint64(1)]
-        if not (np.isfinite(vx) and np.isfinite(vy) and np.isfinite(w[p])):
-            return dl, ERR_NONFINITE, np.int64(p)
-        lim = r[p] * jump_rate  # the threshold only: a rounding of it cannot change a trajectory
-        if vx * vx + vy * vy > lim * lim or abs(w[p]) * r[p] > lim:
-            return dl, ERR_JUMP, np.int64(p)
+    bad = False
+    if ENERGY and damp and track:
+        for pu in range(np.uint64(p0), np.uint64(p1)):
+            ex, ey, es = _kick_particle(np.uint64(pu), F_, tq, v_, w, inv_m, inv_I, r, alpha, dt, damp, spin,
+                                        raw_torque)
+            dl -= ex
+            dl -= ey
+            dl -= es
+            bad |= _kick_fails(np.uint64(pu), v_, w, r, jump_rate) != OK
+    else:
+        for pu in range(np.uint64(p0), np.uint64(p1)):
+            _kick_particle(np.uint64(pu), F_, tq, v_, w, inv_m, inv_I, r, alpha, dt, damp, spin, raw_torque)
+            bad |= _kick_fails(np.uint64(pu), v_, w, r, jump_rate) != OK
+    if bad:
+        code, where = _kick_failure(p0, p1, v_, w, r, jump_rate)
+        return dl, code, where
     return dl, OK, -1
+
+
+def _kick_particle(p, F_, tq, v_, w, inv_m, inv_I, r, alpha, dt, damp, spin, raw_torque):
+    """The kick of particle p (unsigned; F_, v_ flat views): v += (F + F_local)/m dt, with spin: w += (tq +
+    tq_local)/I dt (raw_torque: tq = -r tq first, _kick_range); returns its local-damping energy terms (x, y,
+    spin), J, each F_local . (v_old + v_new)/2 dt (0 without damping or spin)."""
+    x = p + p
+    y = x + np.uint64(1)
+    fx, fy, vox, voy = F_[x], F_[y], v_[x], v_[y]
+    flx = 0.0
+    fly = 0.0
+    if damp:
+        flx = -alpha * abs(fx) * np.sign(vox)
+        fly = -alpha * abs(fy) * np.sign(voy)
+    vx = vox + (fx + flx) * inv_m[p] * dt
+    vy = voy + (fy + fly) * inv_m[p] * dt
+    v_[x] = vx
+    v_[y] = vy
+    es = 0.0
+    if FRICTION and raw_torque:
+        tq[p] = -r[p] * tq[p]  # with or without spin (the same bits as _finalise_torques)
+    if spin:
+        t = tq[p]
+        wo = w[p]
+        tl = 0.0
+        if damp:
+            tl = -alpha * abs(t) * np.sign(wo)
+        wn = wo + (t + tl) * inv_I[p] * dt
+        w[p] = wn
+        es = tl * 0.5 * (wo + wn) * dt
+    return flx * 0.5 * (vox + vx) * dt, fly * 0.5 * (voy + vy) * dt, es
+
+
+def _kick_fails(p, v_, w, r, jump_rate):
+    """ERR_NONFINITE if particle p's velocity or spin is not finite, else ERR_JUMP if it would move more than
+    r jump_rate dt in a step (translation, or spin at its rim), else OK. v_: flat (2 N,) view of v."""
+    vx, vy, wp = v_[p + p], v_[p + p + np.uint64(1)], w[p]
+    lim = r[p] * jump_rate  # the threshold only: a rounding of it cannot change a trajectory
+    finite = np.isfinite(vx) & np.isfinite(vy) & np.isfinite(wp)  # &: no branches (vector code)
+    jump = (vx * vx + vy * vy > lim * lim) | (abs(wp) * r[p] > lim)
+    return ERR_JUMP if finite and jump else (OK if finite else ERR_NONFINITE)
+
+
+def _kick_failure(p0, p1, v_, w, r, jump_rate):
+    """(code, particle) of the first particle p0 <= p < p1 that _kick_fails, or (OK, -1)."""
+    for pu in range(np.uint64(p0), np.uint64(p1)):
+        code = _kick_fails(np.uint64(pu), v_, w, r, jump_rate)
+        if code != OK:
+            return code, np.int64(pu)
+    return OK, np.int64(-1)
 
 
 def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
                         inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                        jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx):
+                        jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
     """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
     discs, each block's net forces (_block_forces) and its kick. Scratch: see _run_block. Returns (code, index)."""
     bad = pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                            tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                           overlap_frac, has_friction, True, track, F, tq, M, energy)
+                           overlap_frac, has_friction, True, track, F, tq, M, energy, store)
     if bad >= 0:
         return ERR_OVERLAP, bad
     n_blocks = cdl.shape[0]
     for c in prange(n_blocks):
-        p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq)
+        p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, False)
         cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
-                                                has_friction, track, jump_frac)
+                                                has_friction, track, jump_frac, True)
     for c in range(n_blocks):
         if ccode[c] != OK:
             return ccode[c], cidx[c]
@@ -196,11 +244,12 @@ def _assemble(npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
     """Net contact force F (N, 2) N and torque tq (N,) N m of every disc from the pair outputs fpair, tcp
     (contact.pair_forces), in parallel over blocks of DISC_BLOCK discs (_block_forces)."""
     for c in prange((F.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK):
-        _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq)
+        _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, True)
 
 
-def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
+def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, finalise):
     """F, tq of the discs p0 <= p < p1 of block c, added in the serial scatter's order; returns (p0, p1).
+    finalise: tq = -r tq, the torques (else tq holds the sums of n x f, for the kick to finalise).
     A disc's pairs come in key order: first those whose first disc lies in an earlier block (a prefix of its
     CSR row: _cross_gather), then those of its own block, whose pairs are walked in key order as the serial
     build walks them (_block_scatter, skipping the discs of later blocks: they gather those pairs
@@ -210,10 +259,16 @@ def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
     _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq)
     k0, k1 = _block_pairs(pi, npair, c)
     _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq)
+    if finalise:
+        _finalise_torques(p0, p1, r, tq)
+    return p0, p1
+
+
+def _finalise_torques(p0, p1, r, tq):
+    """tq = -r tq for discs p0 <= p < p1: the torques -r (n x f) from the sums of n x f (friction builds)."""
     if FRICTION:
         for p in range(p0, p1):
             tq[p] = -r[p] * tq[p]
-    return p0, p1
 
 
 def _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq):
@@ -266,7 +321,7 @@ def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
 
 def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx):
+                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
     kick. Same arithmetic and order as _forces_kick_blocks, and the same error precedence (any bad overlap
     first, then the first kick error in particle order). Returns (code, index)."""
@@ -281,16 +336,15 @@ def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, H
         sums = _pair_range(
             k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
             law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
-            F, tq, scr[0])
+            F, tq, scr[0], store)
         first_bad[c] = _store_sums(sums, part, c)
         p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
-        if FRICTION:
-            for p in range(p0, p1):
-                tq[p] = -r[p] * tq[p]
         if code == OK:
             d, code, where = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt, has_friction,
-                                         track, jump_frac)
+                                         track, jump_frac, True)
             dl += d
+        else:
+            _finalise_torques(p0, p1, r, tq)  # a failed step's state is discarded, but tq stays torques
     bad = _combine_blocks(part, first_bad, track, M, energy)
     if bad >= 0:
         return ERR_OVERLAP, bad
@@ -348,9 +402,11 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 return
             out[3] += 1
             pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
+        store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
-                              has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx)
+                              has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
+                              store)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -206,7 +206,8 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     g_contact["_pair_forces_into"] = pair_forces_into
     pair_forces = jit(contact._pair_forces, g_contact)  # allocates its scratch, then pair_forces_into
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
-    g_integrate["_kick_range"] = jit(integrate._kick_range, g_integrate)
+    for name in ("_kick_particle", "_kick_fails", "_kick_failure", "_kick_range", "_finalise_torques"):
+        g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     # compiled here, not as a shared @njit: it inlines neighbours.displacement2, and only a build's cache name
     # carries the hash of every source file (numba's own cache check looks at the caller's file only)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)

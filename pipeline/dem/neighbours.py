@@ -27,13 +27,16 @@ from .space import face_heights
 
 
 _SCRATCH = ("head", "nxt", "old_i", "old_j", "old_T", "old_sp")  # NeighbourList fields a rebuild sets before use
+# dtype of the pair indices i, j and shifts T: the pair kernel streams them every step, and 32 bits (2^31 discs,
+# 2^31 wraps) halve those 32 of its ~100 bytes per pair (measured: README, "Performance")
+PAIR_INT = np.int32
 
 
 @dataclass
 class NeighbourList:
     """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
 
-    i, j (cap,) int64; T (cap, 2) int64 unwrapped shifts; spring (cap,) N tangential spring
+    i, j (cap,) int32; T (cap, 2) int32 unwrapped shifts (PAIR_INT); spring (cap,) N tangential spring
     (force on j along t = (-n_y, n_x), n from i to j; history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
     csr_start (N+1,), csr_ent (2 cap,) int64; s_ref, img_ref (N, 2), H_ref (2, 2) positions at the
     last rebuild; head (bin_capacity,), nxt (N,) cell-list scratch; old_* scratch for the spring merge.
@@ -91,12 +94,12 @@ def _bin_capacity(H, cutoff):
 
 def _empty(n, cap, bcap, skin, r_max):
     return NeighbourList(
-        i=np.zeros(cap, np.int64), j=np.zeros(cap, np.int64), T=np.zeros((cap, 2), np.int64),
+        i=np.zeros(cap, PAIR_INT), j=np.zeros(cap, PAIR_INT), T=np.zeros((cap, 2), PAIR_INT),
         spring=np.zeros(cap), meta=np.zeros(4, np.int64),
         csr_start=np.zeros(n + 1, np.int64), csr_ent=np.zeros(2 * cap, np.int64),
         s_ref=np.zeros((n, 2)), img_ref=np.zeros((n, 2), np.int64), H_ref=np.zeros((2, 2)),
         head=np.zeros(bcap, np.int64), nxt=np.zeros(n, np.int64),
-        old_i=np.zeros(cap, np.int64), old_j=np.zeros(cap, np.int64), old_T=np.zeros((cap, 2), np.int64),
+        old_i=np.zeros(cap, PAIR_INT), old_j=np.zeros(cap, PAIR_INT), old_T=np.zeros((cap, 2), PAIR_INT),
         old_sp=np.zeros(cap), skin=float(skin), r_max=float(r_max))
 
 

@@ -149,6 +149,7 @@ class Simulation:
         self._H = np.ascontiguousarray(H, dtype=np.float64)
         self._Hdot = np.zeros((2, 2)) if cell_rate is None else np.array(cell_rate, np.float64).reshape(2, 2)
         self._H0 = self._H.copy()
+        _require_finite(s=self._s, velocities=self._v, spins=self._w, cell=self._H, cell_rate=self._Hdot)
         self._ctrl_sig = None
         self._energy = np.zeros(N_ENERGY)
         self._F = np.zeros((n, 2))
@@ -521,7 +522,7 @@ class Simulation:
         k = nl.n_pairs
         sp = nl.spring[:k]
         keep = (self._inc[:k] > 0) | (sp != 0)
-        ci, cj = nl.i[:k][keep], nl.j[:k][keep]
+        ci, cj = nl.i[:k][keep].astype(np.int64), nl.j[:k][keep].astype(np.int64)  # int32 in the list
         S = nl.T[:k][keep] + self._img[cj] - self._img[ci]
         st = dict(positions=to_cartesian(self._s, self._H), reduced=self._s.copy(), images=self._img.copy(),
                   velocities=self._v.copy(), spins=self._w.copy(), radii=self._r.copy(), cell=self._H.copy(),
@@ -567,6 +568,17 @@ class Simulation:
         self._time_origin = float(state.get("time_origin", state["time"]))
         self._step_origin = int(state.get("step_origin", state["step"]))
         return self
+
+
+def _require_finite(**arrays):
+    """ValueError naming the first array (and entry) that holds a NaN or inf: a non-finite position or
+    velocity would reach the neighbour search's binning, which cannot place it."""
+    for name, a in arrays.items():
+        bad = np.argwhere(~np.isfinite(a))
+        if bad.size:
+            what = "positions (reduced coordinates)" if name == "s" else name
+            raise ValueError(f"{what} hold a non-finite value at index {tuple(int(x) for x in bad[0])}: "
+                             f"give finite values")
 
 
 def _spring_along_tangent(spring, n_contacts, branch):

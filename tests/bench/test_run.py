@@ -59,6 +59,9 @@ def test_arguments():
     add_arguments(p)
     a = p.parse_args(["--particles", "16000", "--steps", "10", "--threads", "2", "--json", "--vs-lammps"])
     assert (a.particles, a.steps, a.threads, a.json, a.vs_lammps) == (16000, 10, 2, True, True)
+    assert (a.repeats, a.no_energy) == (3, False)  # best of three, with the pipeline's energy counters
+    a = p.parse_args(["--repeats", "5", "--no-energy"])
+    assert (a.repeats, a.no_energy) == (5, True)
 
 
 def test_packing_cache_name_follows_config_and_code(monkeypatch):
@@ -93,3 +96,10 @@ def test_prefetch_with_specialisation_is_refused_before_any_work(capsys):
     add_arguments(p)
     assert run.main(p.parse_args(["--specialisation", "--prefetch", "on", "--particles", "7"])) == 2
     assert "--prefetch cannot be combined with --specialisation" in capsys.readouterr().err
+
+
+def test_fewer_than_one_repeat_is_refused_before_any_work(capsys):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert run.main(p.parse_args(["--repeats", "0", "--particles", "7", "--config", "no-such.yaml"])) == 1
+    assert "--repeats must be at least 1 (got 0)" in capsys.readouterr().err

@@ -109,6 +109,27 @@ def test_determinism(packing):
     _assert_same_state(a.state(), b.state())
 
 
+def test_pair_outputs_of_a_block_equal_those_of_single_steps(packing):
+    """The step loop stores the per-pair outputs (forces, torque terms, overlaps, normal forces) on a block's
+    last step only: after one block of 300 steps they equal those of 300 blocks of one step, which store them
+    every step (serial build)."""
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.1)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(2.5e6, 0.0))
+    st = _with_velocities(packing, 0.5)  # fast enough to rebuild the list on the way
+    a, b = _sim(st, law), _sim(st, law)
+    a.run(300, ctrl, record_every=300)
+    b.run(300, ctrl, record_every=1)
+    k = a._nl.n_pairs
+    assert k == b._nl.n_pairs and a._nl.meta[2] > 1  # the list was rebuilt on the way
+    inc = a._inc[:k] > 0
+    np.testing.assert_array_equal(a._inc[:k], b._inc[:k])
+    np.testing.assert_array_equal(a._fpair[:k], b._fpair[:k])
+    np.testing.assert_array_equal(a._tcp[:k], b._tcp[:k])
+    np.testing.assert_array_equal(a._delta[:k][inc], b._delta[:k][inc])
+    np.testing.assert_array_equal(a._fn[:k][inc], b._fn[:k][inc])
+    assert np.count_nonzero(a._fpair[:k][inc]) > 0 and np.all(a._fpair[:k][~inc] == 0)
+
+
 def test_inputs_in_any_memory_order(packing):
     """Fortran-ordered or strided inputs (e.g. np.vstack([vx, vy]).T) give the same run as C-ordered ones:
     the kernels read flat views of C-contiguous copies."""

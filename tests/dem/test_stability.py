@@ -3,6 +3,8 @@ import numpy as np
 import pytest
 
 from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation, critical_time_step
+from pipeline.dem.contact import ERR_JUMP, ERR_NONFINITE, OK
+from pipeline.dem.kernels import Features, step_kernels
 
 from .helpers import D50, KN, KT, RHO, THICK
 
@@ -86,3 +88,30 @@ def test_non_finite_stress_stops_the_servo_before_it_spreads(packing):
     after = sim.state()
     for k in ("positions", "cell", "velocities"):
         np.testing.assert_array_equal(after[k], before[k])  # rolled back, nothing NaN
+
+
+@pytest.mark.parametrize("bad, cause", [((7, 9), "jump"), ((9, 7), "non-finite")])
+def test_the_kick_reports_the_first_failing_disc(bad, cause):
+    """The kick checks every disc without stopping (its loop is vector code) and, when one fails, searches
+    again for the first: of 20 discs, 7 fails (a jump, or a NaN velocity) and 9 the other way; the kick
+    names disc 7 and its cause, and with no failing disc reports none."""
+    kick = step_kernels(Features.general(parallel=False)).run_block.py_func.__globals__["_kick_range"]
+    n, dt, jump = 20, 1e-6, 0.5
+    r = np.full(n, 1e-3)
+    args = (np.zeros((n, 2)), np.zeros(n))  # no force, no torque
+    v, w = np.full((n, 2), 1.0), np.zeros(n)
+    lim = jump * r[0] / dt
+    assert kick(0, n, *args, v, w, np.ones(n), np.ones(n), r, 0.0, dt, True, True, jump, False)[1:] == (OK, -1)
+    jumper, nan_disc = bad
+    v[jumper] = [2.0 * lim, 0.0]
+    v[nan_disc] = [np.nan, 0.0]
+    code, disc = kick(0, n, *args, v, w, np.ones(n), np.ones(n), r, 0.0, dt, True, True, jump, False)[1:]
+    assert disc == 7 and code == {"jump": ERR_JUMP, "non-finite": ERR_NONFINITE}[cause]
+    assert kick(10, n, *args, v, w, np.ones(n), np.ones(n), r, 0.0, dt, True, True, jump, False)[1:] == (OK, -1)
+
+
+def test_non_finite_initial_velocities_are_refused(packing):
+    st = dict(packing, velocities=np.array(packing["velocities"], float))
+    st["velocities"][3, 1] = np.nan
+    with pytest.raises(ValueError, match=r"velocities hold a non-finite value at index \(3, 1\)"):
+        Simulation.from_state(st, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=1e-6)
