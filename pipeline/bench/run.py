@@ -52,6 +52,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-energy", action="store_true",
                         help="run without the energy counters (the pipeline keeps them; LAMMPS keeps none, so this "
                              "is the like-for-like step)")
+    parser.add_argument("--against", metavar="REV", default=None,
+                        help="time this engine against the engine of git revision REV in one process, alternating, "
+                             "and compare their final states (against.py)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="best of this many timed runs of --steps steps (3): ours continues the same run, "
                              "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
@@ -258,8 +261,14 @@ def main(args) -> int:
         print("bench: --prefetch cannot be combined with --specialisation (that table compares builds without "
               "prefetch); drop one of them", file=sys.stderr)
         return 2
+    if args.against and (args.specialisation or args.vs_lammps):
+        print("bench: --against cannot be combined with --specialisation or --vs-lammps; run them separately",
+              file=sys.stderr)
+        return 2
     if args.specialisation:
         from pipeline.bench.features import bench_features as measure, print_table as report
+    elif args.against:
+        from pipeline.bench.against import bench_against as measure, print_against as report
     else:
         measure, report = bench, _print_result
     try:

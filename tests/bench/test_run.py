@@ -3,6 +3,7 @@ the cached packing."""
 import argparse
 
 import numpy as np
+import pytest
 
 from pipeline import graph
 from pipeline.bench import add_arguments, run
@@ -103,3 +104,27 @@ def test_fewer_than_one_repeat_is_refused_before_any_work(capsys):
     add_arguments(p)
     assert run.main(p.parse_args(["--repeats", "0", "--particles", "7", "--config", "no-such.yaml"])) == 1
     assert "--repeats must be at least 1 (got 0)" in capsys.readouterr().err
+
+
+def test_against_loads_the_engine_of_a_revision_as_its_own_package(tmp_path, monkeypatch):
+    """--against REV imports REV's pipeline/dem under a package of its own (here HEAD's, which is the
+    committed engine): the same source files, a different module, nothing compiled yet."""
+    from pipeline.bench import against
+    import pipeline.dem
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    mod = against.engine_at("HEAD")
+    assert mod.__name__.startswith("dem_at_") and mod is not pipeline.dem
+    assert mod.Simulation is not pipeline.dem.Simulation
+    committed = against._git("show", "HEAD:pipeline/dem/contact.py")
+    assert (tmp_path / "dem-bench").exists()
+    assert open(mod.contact.__file__).read() == committed
+
+
+def test_against_refuses_an_unknown_revision_and_other_modes(capsys):
+    from pipeline.bench import against
+    with pytest.raises(ValueError, match="git knows no commit 'no-such-rev'"):
+        against.engine_at("no-such-rev")
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert run.main(p.parse_args(["--against", "HEAD", "--vs-lammps"])) == 2
+    assert "--against cannot be combined" in capsys.readouterr().err
