@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .run import ROOT, _cache_dir, build_scene, choose_prefetch, loading_control
+from .run import ROOT, _cache_dir, bench_simulation, build_scene, loading_control
 
 ENGINE = "pipeline/dem"
 
@@ -62,23 +62,15 @@ def bench_against(args, log=lambda m: None) -> dict:
 
     from pipeline.config import load_config
     from pipeline.dem import Simulation
-    from stages.common import contact_law, simulation_kwargs
 
-    if int(args.repeats) < 1:
-        raise ValueError(f"--repeats must be at least 1 (got {args.repeats})")
     other = engine_at(args.against)  # before any work: a bad revision fails here
     cfg = load_config(args.config)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
-    law = contact_law(cfg, local_damping=cfg.biaxial.local_damping)
     control = loading_control(cfg)
-    kw = {**simulation_kwargs(cfg), "track_energy": not args.no_energy}
     sims = {}
     for label, engine in (("this", Simulation), ("against", other.Simulation)):
-        sim = engine(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
-                     spins=sc["spins"], contacts=sc["contacts"], **kw)
-        sim.threads = int(args.threads)
-        choose_prefetch(sim, args.prefetch)
+        sim = bench_simulation(engine, cfg, sc, args)
         log(f"[bench] warm-up ({label}: {getattr(engine, '__module__', '?')})")
         sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
         sims[label] = sim

@@ -180,6 +180,19 @@ def loading_control(cfg):
                        max_strain_rate=cfg.biaxial.max_strain_rate_factor * rate)
 
 
+def bench_simulation(engine, cfg, sc, args):
+    """A Simulation of class ``engine`` (this engine's, or another revision's: against.py) on the bench scene
+    ``sc`` with the biaxial stage's law and the options --threads, --no-energy and --prefetch."""
+    from stages.common import contact_law, simulation_kwargs
+    law = contact_law(cfg, local_damping=cfg.biaxial.local_damping)
+    sim = engine(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
+                 spins=sc["spins"], contacts=sc["contacts"],
+                 **{**simulation_kwargs(cfg), "track_energy": not args.no_energy})
+    sim.threads = int(args.threads)
+    choose_prefetch(sim, args.prefetch)
+    return sim
+
+
 def choose_prefetch(sim, choice: str) -> None:
     """--prefetch: 'auto' leaves the engine's size rule (kernels.PREFETCH_MIN_PARTICLES); 'on' / 'off' pin the
     scene's build with the prefetch set so."""
@@ -193,19 +206,11 @@ def bench(args, log=lambda m: None) -> dict:
     from pipeline.config import load_config
     from pipeline.dem import Simulation
     from stages.biaxial import loading_schedule
-    from stages.common import contact_law, simulation_kwargs
 
-    if int(args.repeats) < 1:
-        raise ValueError(f"--repeats must be at least 1 (got {args.repeats})")
     cfg = load_config(args.config)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
-    law = contact_law(cfg, local_damping=cfg.biaxial.local_damping)
-    sim = Simulation(sc["positions"], sc["radii"], sc["cell"], law=law, velocities=sc["velocities"],
-                     spins=sc["spins"], contacts=sc["contacts"], **simulation_kwargs(cfg))
-    sim.threads = int(args.threads)
-    sim.track_energy = not args.no_energy
-    choose_prefetch(sim, args.prefetch)
+    sim = bench_simulation(Simulation, cfg, sc, args)
     sched = loading_schedule(cfg)
     control = loading_control(cfg)
     t0 = time.perf_counter()
@@ -226,8 +231,8 @@ def bench(args, log=lambda m: None) -> dict:
     el = min(ours) * args.steps  # best run: the least disturbed by other work on the machine
     n = sim.n_particles
     res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads), build=sim.features().tag,
-               track_energy=sim.track_energy, repeats=repeats, ms_per_step=el / args.steps * 1e3, particle_steps_per_s=n * args.steps / el,
-               ms_per_step_runs=[x * 1e3 for x in ours],
+               track_energy=sim.track_energy, repeats=repeats, ms_per_step=el / args.steps * 1e3,
+               particle_steps_per_s=n * args.steps / el, ms_per_step_runs=[x * 1e3 for x in ours],
                ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
                warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
@@ -261,6 +266,9 @@ def main(args) -> int:
         print("bench: --prefetch cannot be combined with --specialisation (that table compares builds without "
               "prefetch); drop one of them", file=sys.stderr)
         return 2
+    if args.repeats < 1:
+        print(f"bench: --repeats must be at least 1 (got {args.repeats})", file=sys.stderr)
+        return 1
     if args.against and (args.specialisation or args.vs_lammps):
         print("bench: --against cannot be combined with --specialisation or --vs-lammps; run them separately",
               file=sys.stderr)

@@ -122,10 +122,16 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
                 k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store)
             first_bad[c] = _store_sums(sums, part, c)
-    if SCATTER and FRICTION:
-        for p in range(s.shape[0]):
-            tq[p] = -r[p] * tq[p]
+    if SCATTER:
+        _finalise_torques(0, s.shape[0], r, tq)
     return _combine_blocks(part, first_bad, track, M, energy)
+
+
+def _finalise_torques(p0, p1, r, tq):
+    """tq = -r tq for discs p0 <= p < p1: the torques -r (n x f) from the sums of n x f (friction builds)."""
+    if FRICTION:
+        for p in range(p0, p1):
+            tq[p] = -r[p] * tq[p]
 
 
 def _zero_forces(F, tq):

@@ -266,12 +266,6 @@ def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, fi
     return p0, p1
 
 
-def _finalise_torques(p0, p1, r, tq):
-    """tq = -r tq for discs p0 <= p < p1: the torques -r (n x f) from the sums of n x f (friction builds)."""
-    if FRICTION:
-        for p in range(p0, p1):
-            tq[p] = -r[p] * tq[p]
-
 
 def _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq):
     """F, tq of discs p0 <= p < p1 = the sum, in key order, of their pairs whose first disc is below p0 (there

@@ -200,13 +200,13 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
 
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
     for name in ("_gather_pairs", "_contact_law", "_add_pairs", "_pair_range", "pair_scratch", "_zero_forces",
-                 "_block_pairs", "_store_sums", "_combine_blocks"):
+                 "_finalise_torques", "_block_pairs", "_store_sums", "_combine_blocks"):
         g_contact[name] = g_integrate[name] = jit(getattr(contact, name), g_contact)
     pair_forces_into = jit(contact._pair_forces_into, g_contact, True)
     g_contact["_pair_forces_into"] = pair_forces_into
     pair_forces = jit(contact._pair_forces, g_contact)  # allocates its scratch, then pair_forces_into
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
-    for name in ("_kick_particle", "_kick_fails", "_kick_failure", "_kick_range", "_finalise_torques"):
+    for name in ("_kick_particle", "_kick_fails", "_kick_failure", "_kick_range"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     # compiled here, not as a shared @njit: it inlines neighbours.displacement2, and only a build's cache name
     # carries the hash of every source file (numba's own cache check looks at the caller's file only)
