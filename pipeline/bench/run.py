@@ -218,6 +218,7 @@ def bench(args, log=lambda m: None) -> dict:
         sim.run(args.warmup, control, record_every=args.warmup)
     t_warm = time.perf_counter() - t0
     rb0 = int(sim._nl.meta[2])
+    dm0 = sim.displacement_measures
     repeats = int(args.repeats)
     ours, theirs = [], []
     lm = None
@@ -235,6 +236,7 @@ def bench(args, log=lambda m: None) -> dict:
                particle_steps_per_s=n * args.steps / el, ms_per_step_runs=[x * 1e3 for x in ours],
                ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
+               displacement_measures=sim.displacement_measures - dm0,
                warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
                peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                axial_strain_rate_per_s=sched["rate"], scene=how)
@@ -300,7 +302,8 @@ def _print_result(res: dict) -> None:
           f"({res['ns_per_pair']:.1f} ns per listed pair)  threads {res['threads']}  "
           f"steps {res['steps']} (+{res['warmup_steps']} warm-up)  build {res['build']}"
           + ("" if res["track_energy"] else "  (no energy counters)"))
-    print(f"        neighbour rebuilds {res['neighbour_rebuilds']}  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
+    print(f"        neighbour rebuilds {res['neighbour_rebuilds']} (skin tests measured on "
+          f"{res['displacement_measures']} of {res['repeats'] * res['steps']} steps)  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
           f"engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:
         print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (best of "

@@ -7,7 +7,8 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
    H^{n+1} = H^n + Hdot dt (only diagonal entries move);
 2. drift  s^{n+1} = s^n + (H^{n+1})^-1 v^{n+1/2} dt, wrapped into [0, 1) with the image counter;
    (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
-3. neighbour list rebuilt if the skin could have been closed (neighbours.needs_rebuild);
+3. neighbour list rebuilt if the skin could have been closed (neighbours.rebuild_due; the displacements are
+   measured only on steps where a bound from the discs' speeds cannot rule that out, neighbours.bound_advance);
 4. contact forces at n+1 (the contact law of contact._pair_range; tangential increments and dashpots use
    v^{n+1/2}); the per-pair outputs that only a block's end reads (forces, overlaps) are stored on the
    block's last step;
@@ -41,7 +42,8 @@ from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
                       ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES)
-from .neighbours import displacement2, rebuild, rebuild_due
+from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
+                         rebuild_excluded)
 
 # Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
 # parallel); the @njit ones carry no feature flags and are shared by every build.
@@ -77,54 +79,89 @@ def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
             Hdot[a, a] = rate * Hm[a, a]
 
 
-def _drift(s, img, v, Hm, dt, s_ref, img_ref, cmax):
-    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks; returns the
-    largest squared displacement (m^2) since the last rebuild (neighbours.needs_rebuild's measure; a max,
-    exact in any order), for neighbours.rebuild_due. cmax (n_chunks,): scratch for the chunk maxima."""
+def _drift(s, img, v, Hm, dt, cvel, vmax):
+    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks; returns a speed
+    bound (m/s): sqrt(max_p |v_x|^2 + max_p |v_y|^2) >= |v_p| of every disc (for neighbours.bound_advance; NaN
+    if a velocity is NaN). Scratch: cvel (n_chunks, 2) int64 for the chunk maxima, vmax (2,) float64."""
     n = s.shape[0]
-    n_chunks = cmax.shape[0]
+    n_chunks = cvel.shape[0]
     for c in prange(n_chunks):
         p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        cmax[c] = _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref)
-    m2 = 0.0
+        _drift_range(p0, p1, s, img, v, Hm, dt, cvel, c)
+    # the maxima as the bits of |v| (_drift_range): exact in any order, and NaN stays above everything
+    bx = np.int64(0)
+    by = np.int64(0)
     for c in range(n_chunks):
-        if cmax[c] > m2:
-            m2 = cmax[c]
-    return m2
+        bx = max(bx, cvel[c, 0])
+        by = max(by, cvel[c, 1])
+    vbits = vmax.view(np.int64)
+    vbits[0] = bx
+    vbits[1] = by
+    return np.sqrt(vmax[0] * vmax[0] + vmax[1] * vmax[1])
 
 
-def _drift_range(p0, p1, s, img, v, Hm, dt, s_ref, img_ref):
-    """The drift of particles p0 <= p < p1; returns their largest squared displacement since the rebuild
-    (neighbours.max_displacement2's arithmetic, in the same pass)."""
+# the bits of |x| for a float64 x: clears the sign bit
+_ABS_BITS = np.int64(0x7FFFFFFFFFFFFFFF)
+
+
+def _drift_range(p0, p1, s, img, v, Hm, dt, cvel, c):
+    """The drift of particles p0 <= p < p1 (chunk c); sets cvel[c] = the bits of max_p |v_x| and max_p |v_y|
+    (for non-negative doubles the order of the bits as integers is the order of the numbers, with NaN above
+    inf, and an integer max is vector code where a float max is not).
+    Two loops: the update (vector code) flags whether a disc left [0, 1), and only then the wrap loop runs."""
     det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
     i00 = Hm[1, 1] / det
     i01 = -Hm[0, 1] / det
     i10 = -Hm[1, 0] / det
     i11 = Hm[0, 0] / det
     # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
-    s_, img_, v_, sr_, ir_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), s_ref.reshape(-1), img_ref.reshape(-1)
-    m2 = 0.0
+    s_, img_, v_ = s.reshape(-1), img.reshape(-1), v.reshape(-1)
+    v_bits = v_.view(np.int64)
+    one = np.uint64(1)
+    out = False
+    bx = np.int64(0)
+    by = np.int64(0)
     for pu in range(np.uint64(p0), np.uint64(p1)):
         x = np.uint64(pu) + np.uint64(pu)
         vx = v_[x] * dt
-        vy = v_[x + np.uint64(1)] * dt
-        s_[x] += i00 * vx + i01 * vy
-        s_[x + np.uint64(1)] += i10 * vx + i11 * vy
-        for a in range(np.uint64(2)):
-            xa = x + np.uint64(a)
-            c = s_[xa]
-            if c < 0.0 or c >= 1.0:
-                k = np.floor(c)
-                c -= k
+        vy = v_[x + one] * dt
+        sx = s_[x] + (i00 * vx + i01 * vy)
+        sy = s_[x + one] + (i10 * vx + i11 * vy)
+        s_[x] = sx
+        s_[x + one] = sy
+        out |= (sx < 0.0) | (sx >= 1.0) | (sy < 0.0) | (sy >= 1.0)  # |: no branches (vector code)
+        ax = v_bits[x] & _ABS_BITS
+        ay = v_bits[x + one] & _ABS_BITS
+        bx = ax if ax > bx else bx
+        by = ay if ay > by else by
+    cvel[c, 0] = bx
+    cvel[c, 1] = by
+    if out:
+        for xu in range(np.uint64(p0 + p0), np.uint64(p1 + p1)):
+            xa = np.uint64(xu)
+            w = s_[xa]
+            if w < 0.0 or w >= 1.0:
+                k = np.floor(w)
+                w -= k
                 img_[xa] += np.int64(k)
-                # c - floor(c) may round to 1.0 for tiny negative c
-                if c >= 1.0:
-                    c = 0.0
+                # w - floor(w) may round to 1.0 for tiny negative w
+                if w >= 1.0:
+                    w = 0.0
                     img_[xa] += 1
-                s_[xa] = c
-        u2 = displacement2(x, s_, img_, Hm, sr_, ir_)
-        if u2 > m2:
-            m2 = u2
+                s_[xa] = w
+
+
+def _max_displacement2(s, img, Hm, s_ref, img_ref, cmax):
+    """The largest squared displacement (m^2) since the last rebuild (neighbours.max_displacement2; a max,
+    exact in any order) over particle chunks, for neighbours.rebuild_due. cmax (n_chunks,): chunk maxima."""
+    n = s.shape[0]
+    n_chunks = cmax.shape[0]
+    for c in prange(n_chunks):
+        cmax[c] = max_displacement2(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), s, img, Hm, s_ref, img_ref)
+    m2 = 0.0
+    for c in range(n_chunks):
+        if cmax[c] > m2:
+            m2 = cmax[c]
     return m2
 
 
@@ -355,7 +392,8 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
                old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
                law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, scr):
-    """Advance n_steps steps in place (see module docstring). out (4,) int64 = [code, steps done, index, rebuilds];
+    """Advance n_steps steps in place (see module docstring). out (5,) int64 = [code, steps done, index, rebuilds,
+    displacement measures (skin tests that the bound could not settle)];
     scr: the pair kernel's scratch (contact.pair_scratch, one set per thread).
     Compiled by kernels.step_kernels(features): drift, forces_kick and pair_damping are that
     build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
@@ -371,7 +409,12 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     n_blocks = (s.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK
     part = np.empty((n_blocks, N_PART))
     first_bad = np.empty(n_blocks, np.int64)
-    cmax = np.empty((s.shape[0] + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK)  # drift chunks
+    n_chunks = (s.shape[0] + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
+    cmax = np.empty(n_chunks)  # drift and displacement chunks
+    cvel = np.empty((n_chunks, 2), np.int64)
+    vmax = np.empty(2)
+    bound = np.empty(N_BOUND)  # neighbours.bound_advance: a displacement bound, started by the first measure
+    bounded = False
     cdl = np.empty(n_blocks)
     ccode = np.empty(n_blocks, np.int64)
     cidx = np.empty(n_blocks, np.int64)
@@ -390,14 +433,22 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                     M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        m2 = drift(s, img, v, Hm, dt, s_ref, img_ref, cmax)
-        if rebuild_due(m2, Hm, H_ref, skin, r_max):
-            if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
-                       s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
-                out[0] = ERR_OVERFLOW
-                return
-            out[3] += 1
-            pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
+        speed = drift(s, img, v, Hm, dt, cvel, vmax)
+        # the skin test measures the displacements only where the bound cannot exclude a rebuild (neighbours)
+        u = bound_advance(bound, Hm, speed, dt) if bounded else np.inf
+        if not rebuild_excluded(u, Hm, H_ref, skin, r_max):
+            m2 = max_displacement2_chunks(s, img, Hm, s_ref, img_ref, cmax)
+            out[4] += 1
+            bound_reset(bound, Hm, np.sqrt(m2))
+            bounded = True
+            if rebuild_due(m2, Hm, H_ref, skin, r_max):
+                if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
+                           s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
+                    out[0] = ERR_OVERFLOW
+                    return
+                out[3] += 1
+                bound_reset(bound, Hm, 0.0)  # s_ref = s now
+                pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,

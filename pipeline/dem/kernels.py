@@ -208,15 +208,14 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     pair_damping = jit(contact._pair_damping, g_contact, features.damping)  # without damping: no loop at all
     for name in ("_kick_particle", "_kick_fails", "_kick_failure", "_kick_range"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
-    # compiled here, not as a shared @njit: it inlines neighbours.displacement2, and only a build's cache name
-    # carries the hash of every source file (numba's own cache check looks at the caller's file only)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
     g_integrate["_cross_gather"] = jit(integrate._cross_gather, g_integrate)
     g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
     g_integrate["_block_forces"] = jit(integrate._block_forces, g_integrate)
     assemble = jit(integrate._assemble, g_integrate, True)
     g_integrate.update(pair_forces_into=pair_forces_into, pair_damping=pair_damping,
-                       drift=jit(integrate._drift, g_integrate, True))
+                       drift=jit(integrate._drift, g_integrate, True),
+                       max_displacement2_chunks=jit(integrate._max_displacement2, g_integrate, True))
     fk = integrate._forces_kick_blocks if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)

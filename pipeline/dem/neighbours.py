@@ -211,6 +211,58 @@ def rebuild_due(m2, H, H_ref, skin, r_max):
     return 2.0 * np.sqrt(m2) + dh * inv_norm * (2.0 * r_max + skin) >= skin
 
 
+# The skin bound (integrate._run_block): rebuild_due needs every disc's displacement since the rebuild, a sweep
+# over s, img, s_ref and img_ref that costs about a tenth of a step; a bound from the discs' speeds proves on most
+# steps that no rebuild is due, and only the others measure (the same decisions, so the same results: README).
+# Entries of the bound array: the measured displacement u0 (m) and the walk since (m), the range of H_00, H_11.
+B_U0, B_WALK, B_LO0, B_LO1, B_HI0, B_HI1 = range(6)
+N_BOUND = 6
+# rounding allowances: the drift's s update and wrap round by at most 2^-52 per component and step (reduced
+# units: 2^-50 H per step is 4 x that), and the measure and the bound's own sums by a few ulps (1e-9 relative)
+_BOUND_STEP_ULPS = 2.0 ** -50
+_BOUND_REL = 1e-9
+
+
+@njit(cache=True)
+def bound_reset(bd, H, u0):
+    """Start the displacement bound bd (N_BOUND,) at u0 (m): the largest displacement since the rebuild,
+    measured (max_displacement2) in the cell H now."""
+    bd[B_U0] = u0
+    bd[B_WALK] = 0.0
+    bd[B_LO0] = bd[B_HI0] = H[0, 0]
+    bd[B_LO1] = bd[B_HI1] = H[1, 1]
+
+
+@njit(cache=True)
+def bound_advance(bd, H, speed, dt):
+    """Advance the bound bd by one drift s += H^-1 v dt in the (new) cell H, with |v_p| <= speed (m/s) for every
+    disc; returns u (m) >= every disc's displacement since the rebuild as displacement2 measures it in H, or inf
+    where the bound does not apply (a cell with off-diagonal entries, or a non-finite speed).
+
+    For a diagonal cell the displacement is u_p = H (s_p - s_ref_p + img_p - img_ref_p) and every drift since
+    the measure (in the cells H_k) adds H_k^-1 v_p dt to it in reduced units, so
+      |u_p| <= rho (u0 + sum_k |v_p| dt),   rho = max_a (largest H_aa / smallest H_aa since the measure),
+    since ||H H'^-1|| <= rho for any two of those cells (diagonal, positive)."""
+    if H[0, 1] != 0.0 or H[1, 0] != 0.0 or not (H[0, 0] > 0.0 and H[1, 1] > 0.0):
+        return np.inf
+    bd[B_LO0] = min(bd[B_LO0], H[0, 0])
+    bd[B_HI0] = max(bd[B_HI0], H[0, 0])
+    bd[B_LO1] = min(bd[B_LO1], H[1, 1])
+    bd[B_HI1] = max(bd[B_HI1], H[1, 1])
+    bd[B_WALK] += speed * dt + _BOUND_STEP_ULPS * max(H[0, 0], H[1, 1])
+    rho = max(bd[B_HI0] / bd[B_LO0], bd[B_HI1] / bd[B_LO1])
+    u = rho * (bd[B_U0] + bd[B_WALK]) * (1.0 + _BOUND_REL)
+    return u if u < np.inf else np.inf  # NaN (a NaN speed) -> inf: measure
+
+
+@njit(cache=True)
+def rebuild_excluded(u, H, H_ref, skin, r_max):
+    """True when u (m) >= every disc's displacement proves that rebuild_due is false (rounding is monotone, so
+    the measured test cannot come out True where this one with a larger displacement is False); False for
+    u = inf or NaN."""
+    return u < np.inf and not rebuild_due(u * u, H, H_ref, skin, r_max)
+
+
 @njit(cache=True)
 def _key_less(i1, j1, a1, b1, i2, j2, a2, b2):
     if i1 != i2:

@@ -154,9 +154,11 @@ class Simulation:
         self._energy = np.zeros(N_ENERGY)
         self._F = np.zeros((n, 2))
         self._tq = np.zeros(n)
-        self._out = np.zeros(4, np.int64)
+        self._out = np.zeros(5, np.int64)
         self._pair_scratch = pair_scratch(1)
         self.step = 0
+        # skin tests that measured every disc's displacement (the speed bound could not settle them: integrate)
+        self.displacement_measures = 0
         self._time_origin = 0.0
         self._step_origin = 0
         self.d50 = 2.0 * float(np.median(self._r))
@@ -368,6 +370,7 @@ class Simulation:
                                      _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out, self._pair_scratch)
             code = int(out[0])
             if code == OK:
+                self.displacement_measures += int(out[4])
                 return backup
             at = self.step + int(out[1]) + 1
             idx = int(out[2])

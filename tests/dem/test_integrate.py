@@ -130,6 +130,30 @@ def test_pair_outputs_of_a_block_equal_those_of_single_steps(packing):
     assert np.count_nonzero(a._fpair[:k][inc]) > 0 and np.all(a._fpair[:k][~inc] == 0)
 
 
+def test_skin_bound_changes_no_rebuild(packing, monkeypatch):
+    """The step loop measures the displacements only where the speed bound cannot settle the skin test
+    (neighbours.bound_advance). A build that measures on every step rebuilds in the same 20-step blocks, ends in
+    the same state, and measures on every step where the bound measured on a few."""
+    from numba import njit
+
+    from pipeline.dem import integrate, kernels
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1, local_damping=0.1)
+    ctrl = CellControl(("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(2.5e6, 0.0))
+    st = _with_velocities(packing, 0.5)
+    a, b = _sim(st, law, skin=0.03e-3), _sim(st, law, skin=0.03e-3)  # a thin skin: many rebuilds
+    monkeypatch.setattr(integrate, "rebuild_excluded", njit(lambda u, H, H_ref, skin, r_max: False))
+    always = kernels.build(b.features(), cache=False)
+    monkeypatch.undo()
+    b.kernels = lambda: always
+    for _ in range(30):
+        a.run(20, ctrl, record_every=20)
+        b.run(20, ctrl, record_every=20)
+        assert a._nl.meta[2] == b._nl.meta[2]
+    assert a._nl.meta[2] > 15
+    assert b.displacement_measures == 600 and a.displacement_measures < 150
+    _assert_same_state(a.state(), b.state())
+
+
 def test_inputs_in_any_memory_order(packing):
     """Fortran-ordered or strided inputs (e.g. np.vstack([vx, vy]).T) give the same run as C-ordered ones:
     the kernels read flat views of C-contiguous copies."""

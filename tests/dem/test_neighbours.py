@@ -116,3 +116,77 @@ def test_spring_history_survives_rebuild():
     assert set(after) == set(before)
     for key in before:
         assert after[key] == before[key]
+
+
+class TestSkinBound:
+    """bound_reset / bound_advance / rebuild_excluded: the speed bound that lets the step loop skip the
+    displacement measure (integrate._run_block), against the measure itself (max_displacement2)."""
+
+    def _scene(self, H_offdiag=0.0):
+        pos, r, H = random_gas(120, solid_fraction=0.5, seed=3)
+        H = H.copy()
+        H[0, 1] = H_offdiag * H[0, 0]
+        law = ContactLaw(KN, KT, 0.5, local_damping=0.1)
+        v = np.random.default_rng(4).normal(0, 0.5, (120, 2))
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, skin=0.2e-3, velocities=v)
+        return sim, CellControl(("strain", "strain"), strain_rate=(20.0, -15.0))
+
+    def test_bounds_every_displacement_on_a_deforming_cell(self):
+        """Step by step on a compressed/extended cell with fast discs: the bound is never below the largest
+        measured displacement, and it settles most steps (it is not vacuous)."""
+        sim, ctrl = self._scene()
+        nl = sim._nl
+        bd = np.empty(nb.N_BOUND)
+        nb.bound_reset(bd, sim._H, np.sqrt(nb.max_displacement2(0, 120, sim._s, sim._img, sim._H, nl.s_ref,
+                                                                nl.img_ref)))
+        settled = rebuilds = 0
+        ratios = []
+        for _ in range(600):
+            speed = np.hypot(np.abs(sim._v[:, 0]).max(), np.abs(sim._v[:, 1]).max())  # what the drift reads
+            before = int(nl.meta[2])
+            sim.run(1, ctrl, record_every=1)
+            nl = sim._nl
+            if int(nl.meta[2]) != before:
+                rebuilds += 1
+                nb.bound_reset(bd, sim._H, 0.0)
+                continue
+            u = nb.bound_advance(bd, sim._H, speed, sim.dt)
+            m = np.sqrt(nb.max_displacement2(0, 120, sim._s, sim._img, sim._H, nl.s_ref, nl.img_ref))
+            assert u >= m
+            ratios.append(m / u)
+            if nb.rebuild_excluded(u, sim._H, nl.H_ref, nl.skin, nl.r_max):
+                settled += 1
+                assert not nb.rebuild_due(m * m, sim._H, nl.H_ref, nl.skin, nl.r_max)
+        assert rebuilds >= 3 and settled > 0.5 * 600
+        assert max(ratios) > 0.3  # and not far above the displacement it bounds
+
+    def test_refuses_where_it_does_not_apply(self):
+        """A sheared cell (the cell factor assumes a diagonal one) or a NaN speed gives inf, which never
+        settles a step; with no displacement and no cell change a rebuild is excluded."""
+        H = np.diag([0.04, 0.03])
+        bd = np.empty(nb.N_BOUND)
+        nb.bound_reset(bd, H, 0.0)
+        assert nb.rebuild_excluded(0.0, H, H, 1e-4, 1e-3)
+        assert np.isfinite(nb.bound_advance(bd, H, 1.0, 1e-6))
+        assert nb.bound_advance(bd, H, np.nan, 1e-6) == np.inf
+        sheared = H.copy()
+        sheared[0, 1] = 0.01
+        nb.bound_reset(bd, sheared, 0.0)
+        assert nb.bound_advance(bd, sheared, 1.0, 1e-6) == np.inf
+        assert not nb.rebuild_excluded(np.inf, H, H, 1e-4, 1e-3)
+        assert not nb.rebuild_excluded(np.nan, H, H, 1e-4, 1e-3)
+        # the widened bound grows with the speed and with the cell's range (rho)
+        nb.bound_reset(bd, H, 1e-5)
+        u1 = nb.bound_advance(bd, H, 1.0, 1e-6)
+        assert 1e-5 + 1e-6 <= u1 < (1e-5 + 1e-6) * (1 + 1e-8)
+        u2 = nb.bound_advance(bd, np.diag([0.041, 0.03]), 1.0, 1e-6)
+        assert u2 >= (1e-5 + 2e-6) * 0.041 / 0.04
+
+    def test_sheared_cell_measures_every_step(self):
+        """Off the bound's domain the step loop measures on every step (integrate._run_block, out[4])."""
+        sim, ctrl = self._scene(H_offdiag=0.35)
+        sim.run(50, ctrl, record_every=50)
+        assert sim.displacement_measures == 50
+        flat, ctrl = self._scene()
+        flat.run(50, ctrl, record_every=50)
+        assert 1 <= flat.displacement_measures < 25
