@@ -113,10 +113,12 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
     before the block's last step (_add_pairs says which)."""
     if SCATTER:
         _zero_forces(F, tq)
-    # set t runs blocks t, t + sets, ... (one set per thread); a serial build runs them all in order, with one
+    # set t runs a contiguous range of blocks (one set per thread; integrate._forces_kick_blocks gives each thread
+    # the same range for the forces and the kick); a serial build runs them all in order, with one
     sets = 1 if SCATTER else scr.shape[0]
+    n_blocks = part.shape[0]
     for t in prange(sets):
-        for c in range(t, part.shape[0], sets):
+        for c in range(t * n_blocks // sets, (t + 1) * n_blocks // sets):
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
                 k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,

@@ -264,10 +264,14 @@ def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hd
     if bad >= 0:
         return ERR_OVERLAP, bad
     n_blocks = cdl.shape[0]
-    for c in prange(n_blocks):
-        p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, False)
-        cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
-                                                has_friction, track, jump_frac, True)
+    sets = scr.shape[0]
+    # thread t takes the blocks whose pairs it has just computed (the same ranges as pair_forces_into's sets),
+    # so their forces are still in its cache
+    for t in prange(sets):
+        for c in range(t * n_blocks // sets, (t + 1) * n_blocks // sets):
+            p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, False)
+            cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
+                                                    has_friction, track, jump_frac, True)
     for c in range(n_blocks):
         if ccode[c] != OK:
             return ccode[c], cidx[c]
