@@ -12,7 +12,8 @@ rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in
 (entry e = 2 k + role, role 1 when the particle is j): a parallel build sums each disc's pairs from
 earlier disc blocks from it (a prefix of the row), and measure.contact_stats reads it.
 
-Rebuild criterion (checked every step in the step loop, see :func:`needs_rebuild`): a pair outside
+Rebuild criterion (decided every step in the step loop, see :func:`needs_rebuild`; the step loop measures
+the displacements only where the speed bound of :func:`bound_advance` cannot settle it): a pair outside
 the list had |b_ref| >= R + skin (R = r_i + r_j <= 2 r_max); after fluctuation displacements u
 (|u| <= m for every particle, Cartesian, measured with the current cell) and a cell change
 H = H_ref + dH, |b| >= |b_ref| (1 - e) - 2 m with e = ||dH H_ref^-1|| (Frobenius, >= spectral).
@@ -218,7 +219,9 @@ def rebuild_due(m2, H, H_ref, skin, r_max):
 B_U0, B_WALK, B_LO0, B_LO1, B_HI0, B_HI1 = range(6)
 N_BOUND = 6
 # rounding allowances: the drift's s update and wrap round by at most 2^-52 per component and step (reduced
-# units: 2^-50 H per step is 4 x that), and the measure and the bound's own sums by a few ulps (1e-9 relative)
+# units: 2^-50 H per step is 4 x that, and also covers the two measures' own rounding); the speed, the cell
+# factor and the products by a few ulps (1e-9 relative); the walk's running sum rounds by at most 2^-53 of the
+# walk per step, below the skin, which the per-step allowance covers while the skin is below the cell size
 _BOUND_STEP_ULPS = 2.0 ** -50
 _BOUND_REL = 1e-9
 
@@ -237,13 +240,16 @@ def bound_reset(bd, H, u0):
 def bound_advance(bd, H, speed, dt):
     """Advance the bound bd by one drift s += H^-1 v dt in the (new) cell H, with |v_p| <= speed (m/s) for every
     disc; returns u (m) >= every disc's displacement since the rebuild as displacement2 measures it in H, or inf
-    where the bound does not apply (a cell with off-diagonal entries, or a non-finite speed).
+    where the bound does not apply (a cell with off-diagonal entries or a diagonal entry <= 0 since the
+    measure, dt <= 0, or a non-finite speed).
 
     For a diagonal cell the displacement is u_p = H (s_p - s_ref_p + img_p - img_ref_p) and every drift since
     the measure (in the cells H_k) adds H_k^-1 v_p dt to it in reduced units, so
       |u_p| <= rho (u0 + sum_k |v_p| dt),   rho = max_a (largest H_aa / smallest H_aa since the measure),
     since ||H H'^-1|| <= rho for any two of those cells (diagonal, positive)."""
-    if H[0, 1] != 0.0 or H[1, 0] != 0.0 or not (H[0, 0] > 0.0 and H[1, 1] > 0.0):
+    if H[0, 1] != 0.0 or H[1, 0] != 0.0 or not (H[0, 0] > 0.0 and H[1, 1] > 0.0 and dt > 0.0):
+        return np.inf
+    if not (bd[B_LO0] > 0.0 and bd[B_LO1] > 0.0):  # started in a cell that was not positive: no bound
         return np.inf
     bd[B_LO0] = min(bd[B_LO0], H[0, 0])
     bd[B_HI0] = max(bd[B_HI0], H[0, 0])

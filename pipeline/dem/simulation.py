@@ -135,6 +135,8 @@ class Simulation:
         self.density = float(density)
         self.thickness = float(thickness)
         self.dt = float(dt)
+        if not (np.isfinite(self.dt) and self.dt > 0.0):
+            raise ValueError(f"dt must be a positive, finite time step in s (got {dt!r})")
         self.track_energy = bool(track_energy)
         self._m = disc_masses(self._r, density, thickness)
         self._I = 0.5 * self._m * self._r ** 2

@@ -161,8 +161,9 @@ class TestSkinBound:
         assert max(ratios) > 0.3  # and not far above the displacement it bounds
 
     def test_refuses_where_it_does_not_apply(self):
-        """A sheared cell (the cell factor assumes a diagonal one) or a NaN speed gives inf, which never
-        settles a step; with no displacement and no cell change a rebuild is excluded."""
+        """A sheared cell (the cell factor assumes a diagonal one), a NaN speed, dt <= 0 or a bound started in
+        a degenerate cell give inf, which never settles a step; with no displacement and no cell change a
+        rebuild is excluded."""
         H = np.diag([0.04, 0.03])
         bd = np.empty(nb.N_BOUND)
         nb.bound_reset(bd, H, 0.0)
@@ -173,6 +174,10 @@ class TestSkinBound:
         sheared[0, 1] = 0.01
         nb.bound_reset(bd, sheared, 0.0)
         assert nb.bound_advance(bd, sheared, 1.0, 1e-6) == np.inf
+        nb.bound_reset(bd, H, 0.0)
+        assert nb.bound_advance(bd, H, 1.0, -1e-6) == np.inf and nb.bound_advance(bd, H, 1.0, 0.0) == np.inf
+        nb.bound_reset(bd, np.diag([0.0, 0.03]), 0.0)  # started in a degenerate cell: no cell factor
+        assert nb.bound_advance(bd, H, 1.0, 1e-6) == np.inf
         assert not nb.rebuild_excluded(np.inf, H, H, 1e-4, 1e-3)
         assert not nb.rebuild_excluded(np.nan, H, H, 1e-4, 1e-3)
         # the widened bound grows with the speed and with the cell's range (rho)

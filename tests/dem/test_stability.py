@@ -115,3 +115,10 @@ def test_non_finite_initial_velocities_are_refused(packing):
     st["velocities"][3, 1] = np.nan
     with pytest.raises(ValueError, match=r"velocities hold a non-finite value at index \(3, 1\)"):
         Simulation.from_state(st, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=1e-6)
+
+
+@pytest.mark.parametrize("dt", [0.0, -1e-6, np.nan, np.inf])
+def test_a_time_step_that_is_not_positive_and_finite_is_refused(packing, dt):
+    """dt <= 0 would also turn the skin bound's walk negative (neighbours.bound_advance); refused up front."""
+    with pytest.raises(ValueError, match=r"dt must be a positive, finite time step in s"):
+        Simulation.from_state(packing, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=dt)
