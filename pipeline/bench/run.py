@@ -303,8 +303,8 @@ def _print_result(res: dict) -> None:
           f"steps {res['steps']} (+{res['warmup_steps']} warm-up)  build {res['build']}"
           + ("" if res["track_energy"] else "  (no energy counters)"))
     print(f"        neighbour rebuilds {res['neighbour_rebuilds']} (skin tests measured on "
-          f"{res['displacement_measures']} of {res['repeats'] * res['steps']} steps)  peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  "
-          f"engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
+          f"{res['displacement_measures']} of {res['repeats'] * res['steps']} steps)  "
+          f"peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:
         print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (best of "
               f"{', '.join(f'{x:.4f}' for x in res['lammps_ms_per_step_runs'])}; 1 process, {res['lammps_version']}), "

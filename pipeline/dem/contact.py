@@ -116,9 +116,9 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
     # set t runs a contiguous range of blocks (one set per thread; integrate._forces_kick_blocks gives each thread
     # the same range for the forces and the kick); a serial build runs them all in order, with one
     sets = 1 if SCATTER else scr.shape[0]
-    n_blocks = part.shape[0]
     for t in prange(sets):
-        for c in range(t * n_blocks // sets, (t + 1) * n_blocks // sets):
+        c0, c1 = _set_blocks(t, sets, part.shape[0])
+        for c in range(c0, c1):
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
                 k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
@@ -127,6 +127,12 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)
     return _combine_blocks(part, first_bad, track, M, energy)
+
+
+def _set_blocks(t, sets, n_blocks):
+    """The blocks c0 <= c < c1 of scratch set t of sets (one set per thread): contiguous ranges, so that a
+    thread's pair pass and its gather-and-kick pass (integrate._forces_kick_blocks) cover the same blocks."""
+    return t * n_blocks // sets, (t + 1) * n_blocks // sets
 
 
 def _finalise_torques(p0, p1, r, tq):

@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
-                      ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES)
+                      ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES, _set_blocks)
 from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
                          rebuild_excluded)
 
@@ -265,10 +265,11 @@ def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hd
         return ERR_OVERLAP, bad
     n_blocks = cdl.shape[0]
     sets = scr.shape[0]
-    # thread t takes the blocks whose pairs it has just computed (the same ranges as pair_forces_into's sets),
-    # so their forces are still in its cache
+    # thread t takes the blocks whose pairs it has just computed (contact._set_blocks), so their forces are still
+    # in its cache
     for t in prange(sets):
-        for c in range(t * n_blocks // sets, (t + 1) * n_blocks // sets):
+        c0, c1 = _set_blocks(t, sets, n_blocks)
+        for c in range(c0, c1):
             p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, False)
             cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
                                                     has_friction, track, jump_frac, True)
