@@ -15,7 +15,8 @@ Parameter mapping (SI throughout, ``units si``):
             effective mass over the contacts of the input packing (:func:`gamma_n_for`).
   friction  xmu = mu; gamma_t = 0 (no tangential dashpot); ``limit_damping`` (F_n >= 0).
   loading   ``fix deform 1 y erate -eps_rate remap x`` (engineering rate, width fixed).
-  skin      0.1 d50 by default (``skin=None``), d50 = median diameter of the input.
+  skin      the bench passes the config's (integration.skin_ratio d50, as the engine's);
+            0.1 d50 when ``skin=None``, d50 = median diameter of the input.
 """
 from __future__ import annotations
 
