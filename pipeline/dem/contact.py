@@ -1,6 +1,7 @@
 """Linear spring-dashpot contact law with Coulomb friction (2D discs), per-pair kernel.
 
-For a pair (i, j) with reduced branch d = s_j - s_i + T + img_j - img_i and b = H d (m, from i to j):
+For a pair (i, j) with reduced branch d = s_j - s_i + S (S: the pair's image shift, neighbours.py) and b = H d
+(m, from i to j):
 
 * overlap delta = r_i + r_j - |b|; contact iff delta > 0; n = b / |b|; t = (-n_y, n_x).
 * relative velocity of j's contact point w.r.t. i's (m/s), including the affine field:
@@ -68,12 +69,13 @@ PAIR_CHUNK = 1032
 ONE_OFF_SETS = 8
 
 
-def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+def _pair_forces(npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy):
     """Contact forces of all listed pairs, in key order, in parallel over the pairs of fixed blocks of
     DISC_BLOCK first discs.
 
-    Inputs: pair arrays (cap,) (spring: N, the scalar tangential spring of each pair), s/img/v (N, 2),
+    Inputs: pair arrays (cap,) (pS (cap, 2) image shifts; spring: N, the scalar tangential spring of each pair),
+    s/v (N, 2),
     w/r/inv_m (N,), Hm/Hdot (2, 2) cell and its rate.
     Outputs (per pair k): fpair (k, 2) N force on j; tcp (k,) = n x f (torques are -r n x f);
     delta (k,) m overlap; fn (k,) N normal force; inc (k,) uint8 in-contact flag; cdamp (k,) N s/m the
@@ -94,7 +96,7 @@ def _pair_forces(npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     sets = 1 if SCATTER else min(n_blocks, ONE_OFF_SETS)
     return _pair_forces_into(
         np.empty((n_blocks, N_PART)), np.empty(n_blocks, np.int64), pair_scratch(sets), npair,
-        pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n,
+        pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n,
         beta_t, dt, overlap_frac, has_friction, update, track, F, tq, M, energy, True)
 
 
@@ -104,7 +106,7 @@ def pair_scratch(sets):
     return np.empty((sets, N_SCRATCH, PAIR_CHUNK))
 
 
-def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
+def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                       tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update,
                       track, F, tq, M, energy, store):
     """_pair_forces with its scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
@@ -121,7 +123,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, 
         for c in range(c0, c1):
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
-                k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+                k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store)
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
@@ -204,7 +206,7 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
         cdamp[k] = 2.0 * beta_n * np.sqrt(meff * kn)
 
 
-def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr, store):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
@@ -219,7 +221,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     bad = -1
     # flat views of the (n, 2) arrays, indexed 2 p and 2 p + 1: a shift instead of a multiply by a run-time
     # stride per access, and fewer array descriptors held in registers (measured 9 % of the loop)
-    s_, img_, v_, T_ = s.reshape(-1), img.reshape(-1), v.reshape(-1), pT.reshape(-1)
+    s_, v_, S_ = s.reshape(-1), v.reshape(-1), pS.reshape(-1)
     fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
     # the scratch rows as separate arrays: the vectoriser checks that arrays do not overlap at run time
     dx, dy, rr, rmin, dvx, dvy, wr, ctan = scr[S_DX], scr[S_DY], scr[S_RR], scr[S_RMIN], scr[S_DVX], \
@@ -229,7 +231,7 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     chunk = scr.shape[1]  # PAIR_CHUNK from pair_scratch; the rows' own length, so no chunk can overrun them
     for c0 in range(k0, k1, chunk):
         n = min(chunk, k1 - c0)
-        _gather_pairs(c0, n, k1, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
+        _gather_pairs(c0, n, k1, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
                       kt, beta_t, has_friction, update)
         _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, inc, fx, fy, efr, evn, evt,
                      tc, ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
@@ -240,12 +242,12 @@ def _pair_range(k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fp
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad
 
 
-def _gather_pairs(c0, n, k_end, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
+def _gather_pairs(c0, n, k_end, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
                   beta_t, has_friction, update):
     """Pass 1 of _pair_range, pairs k = c0 + c, 0 <= c < n: the reduced branch dx, dy = d (module docstring),
     rr = r_i + r_j, rmin = min(r_i, r_j) (m); with update, dvx, dvy = v_j - v_i (m/s), wr = w_i r_i + w_j r_j
-    (with friction, m/s) and ctan = c_t (with a tangential dashpot, N s/m). Rows (PAIR_CHUNK,); T_, s_, img_,
-    v_: flat views of pT, s, img, v.
+    (with friction, m/s) and ctan = c_t (with a tangential dashpot, N s/m). Rows (PAIR_CHUNK,); S_, s_, v_:
+    flat views of pS, s, v.
     PREFETCH: also asks for the lines of the second disc PREFETCH_DISCS_AHEAD pairs ahead (below k_end) and of
     the pair indices PREFETCH_PAIRS_AHEAD ahead (memory.prefetch; changes no value)."""
     one = np.uint64(1)
@@ -262,7 +264,6 @@ def _gather_pairs(c0, n, k_end, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, r
             if kd < k_endu:
                 jd = np.uint64(pj[kd])
                 prefetch(s_, jd + jd)
-                prefetch(img_, jd + jd)
                 prefetch(r, jd)
                 if update:
                     prefetch(v_, jd + jd)
@@ -271,12 +272,12 @@ def _gather_pairs(c0, n, k_end, pi, pj, T_, s_, img_, v_, w, r, inv_m, dx, dy, r
             kp = k + np.uint64(PREFETCH_PAIRS_AHEAD)  # may pass the end: harmless for a prefetch
             prefetch(pi, kp)
             prefetch(pj, kp)
-            prefetch(T_, kp + kp)
+            prefetch(S_, kp + kp)
         i = np.uint64(pi[k])
         j = np.uint64(pj[k])
         ix, jx, kx = i + i, j + j, k + k  # x components; y at +1
-        dx[c] = (s_[jx] - s_[ix]) + (T_[kx] + img_[jx] - img_[ix])
-        dy[c] = (s_[jx + one] - s_[ix + one]) + (T_[kx + one] + img_[jx + one] - img_[ix + one])
+        dx[c] = (s_[jx] - s_[ix]) + S_[kx]
+        dy[c] = (s_[jx + one] - s_[ix + one]) + S_[kx + one]
         ri = r[i]
         rj = r[j]
         rr[c] = ri + rj

@@ -5,7 +5,8 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
 
 1. cell rate Hdot^{n+1/2} from the control, using sigma^n = M^n H^nT / V^n (stress axes), then
    H^{n+1} = H^n + Hdot dt (only diagonal entries move);
-2. drift  s^{n+1} = s^n + (H^{n+1})^-1 v^{n+1/2} dt, wrapped into [0, 1) with the image counter;
+2. drift  s^{n+1} = s^n + (H^{n+1})^-1 v^{n+1/2} dt, wrapped into [0, 1) with the image counter (and the image
+   shifts of the wrapped discs' pairs moved with it, neighbours.shift_pairs);
    (so x^{n+1} - x^n = Hdot dt s^n + v dt: particles follow the affine field through s);
 3. neighbour list rebuilt if the skin could have been closed (neighbours.rebuild_due; the displacements are
    measured only on steps where a bound from the discs' speeds cannot rule that out, neighbours.bound_advance);
@@ -43,7 +44,7 @@ from numba import njit, prange
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
                       ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES, _set_blocks)
 from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
-                         rebuild_excluded)
+                         rebuild_excluded, shift_pairs)
 
 # Functions without @njit below are kernel sources: kernels.py compiles them per build (features, serial or
 # parallel); the @njit ones carry no feature flags and are shared by every build.
@@ -79,15 +80,21 @@ def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
             Hdot[a, a] = rate * Hm[a, a]
 
 
-def _drift(s, img, v, Hm, dt, cvel, vmax):
-    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks; returns a speed
-    bound (m/s): sqrt(max_p |v_x|^2 + max_p |v_y|^2) >= |v_p| of every disc (for neighbours.bound_advance; NaN
-    if a velocity is NaN). Scratch: cvel (n_chunks, 2) int64 for the chunk maxima, vmax (2,) float64."""
+def _drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS):
+    """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks, and the image
+    shifts pS of the wrapped discs' pairs moved with them (neighbours.shift_pairs); returns a speed bound (m/s):
+    sqrt(max_p |v_x|^2 + max_p |v_y|^2) >= |v_p| of every disc (for neighbours.bound_advance; NaN if a velocity
+    is NaN). Scratch: cvel (n_chunks, 3) int64 for the chunk maxima and wrap flags, vmax (2,) float64.
+    The wraps run after the parallel update, in chunk order: a pair's two discs may lie in chunks of different
+    threads, and both may wrap in one step (a few discs wrap per step)."""
     n = s.shape[0]
     n_chunks = cvel.shape[0]
     for c in prange(n_chunks):
         p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        _drift_range(p0, p1, s, img, v, Hm, dt, cvel, c)
+        _drift_range(p0, p1, s, v, Hm, dt, cvel, c)
+    for c in range(n_chunks):
+        if cvel[c, 2] != 0:
+            _wrap_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), s, img, csr_start, csr_ent, pS)
     # the maxima as the bits of |v| (_drift_range): exact in any order, and NaN stays above everything
     bx = np.int64(0)
     by = np.int64(0)
@@ -104,18 +111,18 @@ def _drift(s, img, v, Hm, dt, cvel, vmax):
 _ABS_BITS = np.int64(0x7FFFFFFFFFFFFFFF)
 
 
-def _drift_range(p0, p1, s, img, v, Hm, dt, cvel, c):
-    """The drift of particles p0 <= p < p1 (chunk c); sets cvel[c] = the bits of max_p |v_x| and max_p |v_y|
-    (for non-negative doubles the order of the bits as integers is the order of the numbers, with NaN above
-    inf, and an integer max is vector code where a float max is not).
-    Two loops: the update (vector code) flags whether a disc left [0, 1), and only then the wrap loop runs."""
+def _drift_range(p0, p1, s, v, Hm, dt, cvel, c):
+    """The drift of particles p0 <= p < p1 (chunk c), unwrapped; sets cvel[c, :2] = the bits of max_p |v_x| and
+    max_p |v_y| (for non-negative doubles the order of the bits as integers is the order of the numbers, with NaN
+    above inf, and an integer max is vector code where a float max is not) and cvel[c, 2] = 1 if a disc left
+    [0, 1) (then _wrap_range wraps the chunk). One loop without branches: vector code."""
     det = Hm[0, 0] * Hm[1, 1] - Hm[0, 1] * Hm[1, 0]
     i00 = Hm[1, 1] / det
     i01 = -Hm[0, 1] / det
     i10 = -Hm[1, 0] / det
     i11 = Hm[0, 0] / det
     # flat (2 N,) views indexed 2 p, 2 p + 1 and unsigned indices (why: contact._pair_range)
-    s_, img_, v_ = s.reshape(-1), img.reshape(-1), v.reshape(-1)
+    s_, v_ = s.reshape(-1), v.reshape(-1)
     v_bits = v_.view(np.int64)
     one = np.uint64(1)
     out = False
@@ -136,19 +143,27 @@ def _drift_range(p0, p1, s, img, v, Hm, dt, cvel, c):
         by = ay if ay > by else by
     cvel[c, 0] = bx
     cvel[c, 1] = by
-    if out:
-        for xu in range(np.uint64(p0 + p0), np.uint64(p1 + p1)):
-            xa = np.uint64(xu)
-            w = s_[xa]
-            if w < 0.0 or w >= 1.0:
-                k = np.floor(w)
-                w -= k
-                img_[xa] += np.int64(k)
-                # w - floor(w) may round to 1.0 for tiny negative w
-                if w >= 1.0:
-                    w = 0.0
-                    img_[xa] += 1
-                s_[xa] = w
+    cvel[c, 2] = 1 if out else 0
+
+
+def _wrap_range(p0, p1, s, img, csr_start, csr_ent, pS):
+    """Wrap s of discs p0 <= p < p1 into [0, 1), the image counters img taking the whole cells, and move the
+    image shifts pS of each wrapped disc's pairs by the same number of cells (neighbours.shift_pairs)."""
+    s_, img_ = s.reshape(-1), img.reshape(-1)
+    for xu in range(np.uint64(p0 + p0), np.uint64(p1 + p1)):
+        xa = np.uint64(xu)
+        w = s_[xa]
+        if w < 0.0 or w >= 1.0:
+            k = np.floor(w)
+            w -= k
+            cells = np.int64(k)
+            # w - floor(w) may round to 1.0 for tiny negative w
+            if w >= 1.0:
+                w = 0.0
+                cells += 1
+            img_[xa] += cells
+            s_[xa] = w
+            shift_pairs(np.int64(xa >> np.uint64(1)), np.int64(xa & np.uint64(1)), cells, csr_start, csr_ent, pS)
 
 
 def _max_displacement2(s, img, Hm, s_ref, img_ref, cmax):
@@ -253,12 +268,12 @@ def _kick_failure(p0, p1, v_, w, r, jump_rate):
     return OK, np.int64(-1)
 
 
-def _forces_kick_blocks(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
+def _forces_kick_blocks(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
                         inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
     """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
     discs, each block's net forces (_block_forces) and its kick. Scratch: see _run_block. Returns (code, index)."""
-    bad = pair_forces_into(part, first_bad, scr, npair, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair,
+    bad = pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair,
                            tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
                            overlap_frac, has_friction, True, track, F, tq, M, energy, store)
     if bad >= 0:
@@ -357,7 +372,7 @@ def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
                 tq[ju] += tcp[k]
 
 
-def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
+def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
                          jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
@@ -372,7 +387,7 @@ def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, H
     for c in range(n_blocks):
         k0, k1 = _block_pairs(pi, npair, c)
         sums = _pair_range(
-            k0, k1, pi, pj, pT, s, img, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+            k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
             law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
             F, tq, scr[0], store)
         first_bad[c] = _store_sums(sums, part, c)
@@ -394,8 +409,8 @@ def _forces_kick_scatter(npair, pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, H
 
 
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
-               pi, pj, pT, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
-               old_i, old_j, old_T, old_sp, fpair, tcp, delta, fn, inc, cdamp,
+               pi, pj, pS, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
+               old_i, old_j, old_S, old_sp, fpair, tcp, delta, fn, inc, cdamp,
                law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, scr):
     """Advance n_steps steps in place (see module docstring). out (5,) int64 = [code, steps done, index, rebuilds,
     displacement measures (skin tests that the bound could not settle)];
@@ -416,7 +431,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     first_bad = np.empty(n_blocks, np.int64)
     n_chunks = (s.shape[0] + PARTICLE_CHUNK - 1) // PARTICLE_CHUNK
     cmax = np.empty(n_chunks)  # drift and displacement chunks
-    cvel = np.empty((n_chunks, 2), np.int64)
+    cvel = np.empty((n_chunks, 3), np.int64)
     vmax = np.empty(2)
     bound = np.empty(N_BOUND)  # neighbours.bound_advance: a displacement bound, started by the first measure
     bounded = False
@@ -438,7 +453,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                     M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        speed = drift(s, img, v, Hm, dt, cvel, vmax)
+        speed = drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS)
         # the skin test measures the displacements only where the bound cannot exclude a rebuild (neighbours)
         u = bound_advance(bound, Hm, speed, dt) if bounded else np.inf
         if not rebuild_excluded(u, Hm, H_ref, skin, r_max):
@@ -447,15 +462,15 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
             bound_reset(bound, Hm, np.sqrt(m2))
             bounded = True
             if rebuild_due(m2, Hm, H_ref, skin, r_max):
-                if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
-                           s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
+                if rebuild(s, img, r, Hm, skin, r_max, pi, pj, pS, spring, meta, csr_start, csr_ent,
+                           s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_S, old_sp):
                     out[0] = ERR_OVERFLOW
                     return
                 out[3] += 1
                 bound_reset(bound, Hm, 0.0)  # s_ref = s now
                 pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
-        code, p = forces_kick(meta[0], pi, pj, pT, s, img, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
+        code, p = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
                               has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
                               store)

@@ -209,6 +209,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     for name in ("_kick_particle", "_kick_fails", "_kick_failure", "_kick_range"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
+    g_integrate["_wrap_range"] = jit(integrate._wrap_range, g_integrate)
     g_integrate["_cross_gather"] = jit(integrate._cross_gather, g_integrate)
     g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
     g_integrate["_block_forces"] = jit(integrate._block_forces, g_integrate)

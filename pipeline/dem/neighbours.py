@@ -1,13 +1,18 @@
 """Verlet neighbour list on a deforming periodic cell: allocate / update, half list.
 
-A pair (i, j, T) is stored with i <= j (i == j only for a distinct self-image, T != 0 and
-T lexicographically positive) and an *unwrapped* integer shift T, invariant when particles wrap:
+A pair (i, j, S) is stored with i <= j (i == j only for a distinct self-image, S != 0 and
+S lexicographically positive) and the integer image shift S of the wrapped positions:
 
-    d = s_j - s_i + T + img_j - img_i   (reduced branch),   b = H d   (m).
+    d = s_j - s_i + S   (reduced branch),   b = H d   (m).
 
-The wrapped-coordinate image shift of the docs (b = x_j + H S - x_i) is S = T + img_j - img_i.
-Pairs are kept sorted by the key (i, j, T) (equivalently (i, j, S): the two differ by a constant
-per (i, j)), so the order in which contact forces are summed is independent of when the list was
+When a disc wraps (its s component leaves [0, 1) and its image counter img moves by k), the drift moves S
+of each of its pairs by -k (as i) or +k (as j), through the CSR table below (integrate._wrap_range), so
+T = S - img_j + img_i is the same for a pair all its life: the unwrapped shift, which the lists given to
+``allocate`` from outside are converted from. The pair kernel reads one shift per pair instead of T and
+both discs' image counters (measured: README, "Performance"); the sum (s_j - s_i) + S is the same number,
+bit for bit, as (s_j - s_i) + (T + img_j - img_i) (small integers, exact).
+Pairs are kept sorted by the key (i, j, S) at each rebuild (equivalently (i, j, T): the two differ by a
+constant per (i, j)), so the order in which contact forces are summed is independent of when the list was
 rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in key order
 (entry e = 2 k + role, role 1 when the particle is j): a parallel build sums each disc's pairs from
 earlier disc blocks from it (a prefix of the row), and measure.contact_stats reads it.
@@ -27,9 +32,9 @@ from numba import njit
 from .space import face_heights
 
 
-_SCRATCH = ("head", "nxt", "old_i", "old_j", "old_T", "old_sp")  # NeighbourList fields a rebuild sets before use
-# dtype of the pair indices i, j and shifts T: the pair kernel streams them every step, and 32 bits (2^31 discs,
-# 2^31 wraps) halve those 32 of its ~100 bytes per pair (measured: README, "Performance")
+_SCRATCH = ("head", "nxt", "old_i", "old_j", "old_S", "old_sp")  # NeighbourList fields a rebuild sets before use
+# dtype of the pair indices i, j and shifts S: the pair kernel streams them every step, and 32 bits (2^31 discs,
+# shifts up to 2^31 cells) halve those 32 of its ~100 bytes per pair (measured: README, "Performance")
 PAIR_INT = np.int32
 
 
@@ -37,14 +42,14 @@ PAIR_INT = np.int32
 class NeighbourList:
     """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
 
-    i, j (cap,) int32; T (cap, 2) int32 unwrapped shifts (PAIR_INT); spring (cap,) N tangential spring
+    i, j (cap,) int32; S (cap, 2) int32 image shifts of the wrapped positions (PAIR_INT); spring (cap,) N tangential spring
     (force on j along t = (-n_y, n_x), n from i to j; history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
     csr_start (N+1,), csr_ent (2 cap,) int64; s_ref, img_ref (N, 2), H_ref (2, 2) positions at the
     last rebuild; head (bin_capacity,), nxt (N,) cell-list scratch; old_* scratch for the spring merge.
     """
     i: np.ndarray
     j: np.ndarray
-    T: np.ndarray
+    S: np.ndarray
     spring: np.ndarray
     meta: np.ndarray
     csr_start: np.ndarray
@@ -56,7 +61,7 @@ class NeighbourList:
     nxt: np.ndarray
     old_i: np.ndarray
     old_j: np.ndarray
-    old_T: np.ndarray
+    old_S: np.ndarray
     old_sp: np.ndarray
     skin: float
     r_max: float
@@ -75,9 +80,9 @@ class NeighbourList:
 
     def arrays(self):
         """The array fields in the order the kernels take them."""
-        return (self.i, self.j, self.T, self.spring, self.meta, self.csr_start, self.csr_ent,
+        return (self.i, self.j, self.S, self.spring, self.meta, self.csr_start, self.csr_ent,
                 self.s_ref, self.img_ref, self.H_ref, self.head, self.nxt,
-                self.old_i, self.old_j, self.old_T, self.old_sp)
+                self.old_i, self.old_j, self.old_S, self.old_sp)
 
     def copy(self):
         """An independent copy. The scratch arrays (head, nxt, old_*) come new and zeroed, not copied: a rebuild
@@ -95,12 +100,12 @@ def _bin_capacity(H, cutoff):
 
 def _empty(n, cap, bcap, skin, r_max):
     return NeighbourList(
-        i=np.zeros(cap, PAIR_INT), j=np.zeros(cap, PAIR_INT), T=np.zeros((cap, 2), PAIR_INT),
+        i=np.zeros(cap, PAIR_INT), j=np.zeros(cap, PAIR_INT), S=np.zeros((cap, 2), PAIR_INT),
         spring=np.zeros(cap), meta=np.zeros(4, np.int64),
         csr_start=np.zeros(n + 1, np.int64), csr_ent=np.zeros(2 * cap, np.int64),
         s_ref=np.zeros((n, 2)), img_ref=np.zeros((n, 2), np.int64), H_ref=np.zeros((2, 2)),
         head=np.zeros(bcap, np.int64), nxt=np.zeros(n, np.int64),
-        old_i=np.zeros(cap, PAIR_INT), old_j=np.zeros(cap, PAIR_INT), old_T=np.zeros((cap, 2), PAIR_INT),
+        old_i=np.zeros(cap, PAIR_INT), old_j=np.zeros(cap, PAIR_INT), old_S=np.zeros((cap, 2), PAIR_INT),
         old_sp=np.zeros(cap), skin=float(skin), r_max=float(r_max))
 
 
@@ -108,7 +113,8 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     """Build a neighbour list with room to spare.
 
     s (N, 2) reduced in [0, 1); img (N, 2) int; radii (N,) m; H (2, 2) m; skin m.
-    history: optional (i, j, T, spring) sorted by key whose springs are carried into the new list.
+    history: optional (i, j, S, spring) sorted by key (S: image shifts for these s, img) whose springs are carried
+    into the new list.
     Returns a NeighbourList (overflow False).
     """
     s = np.ascontiguousarray(s, dtype=np.float64)
@@ -131,7 +137,7 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     if capacity is None and nl.n_pairs * 3 // 2 + 64 < cap:
         # shrink to 1.5x the current need: a compact list is faster to stream
         cap2 = nl.n_pairs * 3 // 2 + 64
-        hist = (nl.i[:nl.n_pairs].copy(), nl.j[:nl.n_pairs].copy(), nl.T[:nl.n_pairs].copy(),
+        hist = (nl.i[:nl.n_pairs].copy(), nl.j[:nl.n_pairs].copy(), nl.S[:nl.n_pairs].copy(),
                 nl.spring[:nl.n_pairs].copy())
         nl2 = _empty(n, cap2, bcap, skin, r_max)
         _load_history(nl2, *hist)
@@ -143,13 +149,13 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     return nl
 
 
-def _load_history(nl, hi, hj, hT, hsp):
+def _load_history(nl, hi, hj, hS, hsp):
     k = len(hi)
     if k > nl.capacity:
         raise ValueError("history larger than capacity")
     nl.i[:k] = hi
     nl.j[:k] = hj
-    nl.T[:k] = hT
+    nl.S[:k] = hS
     nl.spring[:k] = hsp
     nl.meta[0] = k
 
@@ -157,7 +163,7 @@ def _load_history(nl, hi, hj, hT, hsp):
 def grow(nl, s, img, radii, H, factor=2):
     """A copy of ``nl`` with ``factor`` x the pair capacity (springs carried), rebuilt now."""
     k = nl.n_pairs
-    hist = (nl.i[:k].copy(), nl.j[:k].copy(), nl.T[:k].copy(), nl.spring[:k].copy())
+    hist = (nl.i[:k].copy(), nl.j[:k].copy(), nl.S[:k].copy(), nl.spring[:k].copy())
     return allocate(s, img, radii, H, nl.skin, capacity=max(64, factor * nl.capacity), history=hist)
 
 
@@ -281,7 +287,7 @@ def _key_less(i1, j1, a1, b1, i2, j2, a2, b2):
 
 
 @njit(cache=True)
-def _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap):
+def _emit(n, i, j, sx, sy, s, r, H, skin, pi, pj, pS, cap):
     """Append pair (i, j, S) if within r_i + r_j + skin; returns the new count (cap + 1 = overflow)."""
     dx = s[j, 0] + sx - s[i, 0]
     dy = s[j, 1] + sy - s[i, 1]
@@ -293,16 +299,15 @@ def _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap):
             return cap + 1
         pi[n] = i
         pj[n] = j
-        # store the wrap-invariant shift T = S - img_j + img_i
-        pT[n, 0] = sx - img[j, 0] + img[i, 0]
-        pT[n, 1] = sy - img[j, 1] + img[i, 1]
+        pS[n, 0] = sx
+        pS[n, 1] = sy
         return n + 1
     return n
 
 
 @njit(cache=True)
-def _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt):
-    """Candidate pairs sorted by key into pi/pj/pT; returns count or -1 on overflow, and brute flag."""
+def _build_pairs(s, r, H, skin, r_max, pi, pj, pS, head, nxt):
+    """Candidate pairs sorted by key into pi/pj/pS; returns count or -1 on overflow, and brute flag."""
     n_part = s.shape[0]
     cap = pi.shape[0]
     cut = 2.0 * r_max + skin
@@ -328,7 +333,7 @@ def _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt):
                     for sy in range(-k1, k1 + 1):
                         if j == i and (sx < 0 or (sx == 0 and sy <= 0)):
                             continue
-                        n = _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap)
+                        n = _emit(n, i, j, sx, sy, s, r, H, skin, pi, pj, pS, cap)
                         if n > cap:
                             return -1, 1
         return n, 1
@@ -365,30 +370,30 @@ def _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt):
                 j = head[c0 * nb1 + c1]
                 while j >= 0:
                     if j > i:
-                        n = _emit(n, i, j, sx, sy, s, img, r, H, skin, pi, pj, pT, cap)
+                        n = _emit(n, i, j, sx, sy, s, r, H, skin, pi, pj, pS, cap)
                         if n > cap:
                             return -1, 0
                     j = nxt[j]
-        # insertion sort of this particle's segment by (j, T): a few entries each
+        # insertion sort of this particle's segment by (j, S): a few entries each
         for a in range(start + 1, n):
             tj = pj[a]
-            t0 = pT[a, 0]
-            t1 = pT[a, 1]
+            t0 = pS[a, 0]
+            t1 = pS[a, 1]
             c = a - 1
-            while c >= start and _key_less(i, tj, t0, t1, i, pj[c], pT[c, 0], pT[c, 1]):
+            while c >= start and _key_less(i, tj, t0, t1, i, pj[c], pS[c, 0], pS[c, 1]):
                 pj[c + 1] = pj[c]
-                pT[c + 1, 0] = pT[c, 0]
-                pT[c + 1, 1] = pT[c, 1]
+                pS[c + 1, 0] = pS[c, 0]
+                pS[c + 1, 1] = pS[c, 1]
                 c -= 1
             pj[c + 1] = tj
-            pT[c + 1, 0] = t0
-            pT[c + 1, 1] = t1
+            pS[c + 1, 0] = t0
+            pS[c + 1, 1] = t1
     return n, 0
 
 
 @njit(cache=True)
-def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_ent,
-            s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_T, old_sp):
+def rebuild(s, img, r, H, skin, r_max, pi, pj, pS, spring, meta, csr_start, csr_ent,
+            s_ref, img_ref, H_ref, head, nxt, old_i, old_j, old_S, old_sp):
     """Rebuild the list in place (no allocation). Springs of pairs present before and after are kept
     (matched by key); new pairs start with zero spring. Returns True on overflow (list invalid)."""
     n_old = meta[0]
@@ -398,11 +403,11 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
         if spring[k] != 0.0:
             old_i[m] = pi[k]
             old_j[m] = pj[k]
-            old_T[m, 0] = pT[k, 0]
-            old_T[m, 1] = pT[k, 1]
+            old_S[m, 0] = pS[k, 0]
+            old_S[m, 1] = pS[k, 1]
             old_sp[m] = spring[k]
             m += 1
-    n, brute = _build_pairs(s, img, r, H, skin, r_max, pi, pj, pT, head, nxt)
+    n, brute = _build_pairs(s, r, H, skin, r_max, pi, pj, pS, head, nxt)
     if n < 0:
         # pair arrays are now partly overwritten: caller must grow from a copy taken before the rebuild
         meta[1] = 1
@@ -415,9 +420,9 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
     a = 0
     for k in range(n):
         spring[k] = 0.0
-        while a < m and _key_less(old_i[a], old_j[a], old_T[a, 0], old_T[a, 1], pi[k], pj[k], pT[k, 0], pT[k, 1]):
+        while a < m and _key_less(old_i[a], old_j[a], old_S[a, 0], old_S[a, 1], pi[k], pj[k], pS[k, 0], pS[k, 1]):
             a += 1
-        if a < m and old_i[a] == pi[k] and old_j[a] == pj[k] and old_T[a, 0] == pT[k, 0] and old_T[a, 1] == pT[k, 1]:
+        if a < m and old_i[a] == pi[k] and old_j[a] == pj[k] and old_S[a, 0] == pS[k, 0] and old_S[a, 1] == pS[k, 1]:
             spring[k] = old_sp[a]
             a += 1
     # CSR of pairs per particle, in key order
@@ -447,13 +452,25 @@ def rebuild(s, img, r, H, skin, r_max, pi, pj, pT, spring, meta, csr_start, csr_
     return False
 
 
-def brute_force_pairs(s, img, radii, H, skin):
-    """Reference: set of (i, j, T0, T1) within r_i + r_j + skin, all images, pure numpy.
+@njit(cache=True)
+def shift_pairs(p, a, cells, csr_start, csr_ent, pS):
+    """Disc p's image counter along axis a (0 or 1) has moved by ``cells`` (its s by -cells): move the image
+    shift S of each of its pairs to match, -cells where p is the pair's i and +cells where it is j (a pair of a
+    disc with its own image has both entries, which cancel), so that d = s_j - s_i + S is the same branch.
+    csr_start, csr_ent: the CSR table of the list (rebuild); pS (cap, 2) int32."""
+    for e in range(csr_start[p], csr_start[p + 1]):
+        ent = csr_ent[e]
+        k = ent >> 1
+        pS[k, a] += cells if ent & 1 else -cells
 
-    Same half-list convention as the kernels (i < j, or i == j with T lexicographically > 0).
+
+def brute_force_pairs(s, radii, H, skin):
+    """Reference: set of (i, j, S0, S1) within r_i + r_j + skin, all images, pure numpy (S: the image shift of
+    the wrapped positions s).
+
+    Same half-list convention as the kernels (i < j, or i == j with S lexicographically > 0).
     """
     s = np.asarray(s, float)
-    img = np.asarray(img, np.int64)
     r = np.asarray(radii, float)
     n = len(s)
     h = face_heights(H)
@@ -470,7 +487,5 @@ def brute_force_pairs(s, img, radii, H, skin):
             for i, j in zip(*np.nonzero(ok)):
                 if j < i or (j == i and (sx < 0 or (sx == 0 and sy <= 0))):
                     continue
-                T0 = sx - img[j, 0] + img[i, 0]
-                T1 = sy - img[j, 1] + img[i, 1]
-                out.add((int(i), int(j), int(T0), int(T1)))
+                out.add((int(i), int(j), int(sx), int(sy)))
     return out

@@ -118,10 +118,10 @@ class Simulation:
         if contacts is not None:
             ci = np.asarray(contacts["i"], np.int64)
             cj = np.asarray(contacts["j"], np.int64)
-            # unwrapped shift T = S - img_j + img_i; the wrap on entry cancels out
-            T = np.asarray(contacts["shift"], np.int64).reshape(-1, 2) - img0[cj] + img0[ci]
             S = np.asarray(contacts["shift"], np.int64).reshape(-1, 2)
-            hist = (ci, cj, T, _spring_along_tangent(contacts["spring"], len(ci), lambda: x[cj] + S @ H.T - x[ci]))
+            # the list's shifts are for the wrapped positions: the wrap on entry moved disc p by -wr_p cells
+            hist = (ci, cj, S + wr[cj] - wr[ci],
+                    _spring_along_tangent(contacts["spring"], len(ci), lambda: x[cj] + S @ H.T - x[ci]))
         self._setup(s, img0 + wr, radii, H, velocities, spins, cell_rate, hist, None, density, thickness,
                     law, dt, skin, track_energy)
 
@@ -195,14 +195,16 @@ class Simulation:
         return "the initial forces are not finite: check positions, radii, velocities and contact springs for NaN/inf"
 
     @staticmethod
-    def _sorted_history(ci, cj, T, sp):
-        ci, cj, T, sp = ci.copy(), cj.copy(), T.copy(), sp.copy()
-        swap = (ci > cj) | ((ci == cj) & ((T[:, 0] < 0) | ((T[:, 0] == 0) & (T[:, 1] < 0))))
+    def _sorted_history(ci, cj, S, sp):
+        """Contacts (i, j, S, spring) as the list keeps them: i <= j (S lexicographically positive for i == j),
+        sorted by key."""
+        ci, cj, S, sp = ci.copy(), cj.copy(), S.copy(), sp.copy()
+        swap = (ci > cj) | ((ci == cj) & ((S[:, 0] < 0) | ((S[:, 0] == 0) & (S[:, 1] < 0))))
         ci[swap], cj[swap] = cj[swap], ci[swap].copy()
-        T[swap] = -T[swap]
+        S[swap] = -S[swap]
         # sp unchanged: the force on the new j is minus the old one, and so is the new t
-        order = np.lexsort((T[:, 1], T[:, 0], cj, ci))
-        return ci[order], cj[order], T[order], sp[order]
+        order = np.lexsort((S[:, 1], S[:, 0], cj, ci))
+        return ci[order], cj[order], S[order], sp[order]
 
     def _alloc_pair_work(self):
         cap = self._nl.capacity
@@ -224,7 +226,7 @@ class Simulation:
         la = self._law_arr
         k = self.kernels()
         k.pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, la[0], la[3], self._cdamp)
-        k.pair_forces(nl.meta[0], nl.i, nl.j, nl.T, self._s, self._img, self._v, self._w, self._r, self._inv_m,
+        k.pair_forces(nl.meta[0], nl.i, nl.j, nl.S, self._s, self._v, self._w, self._r, self._inv_m,
                       self._H, self._Hdot, nl.spring, self._fpair, self._tcp, self._delta, self._fn, self._inc,
                       self._cdamp,
                       la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, self._F, self._tq, M,
@@ -528,7 +530,7 @@ class Simulation:
         sp = nl.spring[:k]
         keep = (self._inc[:k] > 0) | (sp != 0)
         ci, cj = nl.i[:k][keep].astype(np.int64), nl.j[:k][keep].astype(np.int64)  # int32 in the list
-        S = nl.T[:k][keep] + self._img[cj] - self._img[ci]
+        S = nl.S[:k][keep]
         st = dict(positions=to_cartesian(self._s, self._H), reduced=self._s.copy(), images=self._img.copy(),
                   velocities=self._v.copy(), spins=self._w.copy(), radii=self._r.copy(), cell=self._H.copy(),
                   cell_rate=self._Hdot.copy(), contact_moment=self._M.copy(), reference_cell=self._H0.copy(),
@@ -552,11 +554,10 @@ class Simulation:
         img = np.asarray(state["images"], np.int64)
         ci = np.asarray(state["contact_i"], np.int64)
         cj = np.asarray(state["contact_j"], np.int64)
-        T = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2) - img[cj] + img[ci]
-        S = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2)
+        S = np.asarray(state["contact_shift"], np.int64).reshape(-1, 2)  # for the stored (wrapped) positions
         red = np.asarray(state["reduced"], np.float64).reshape(-1, 2)
         H = np.asarray(state["cell"], np.float64).reshape(2, 2)
-        hist = (ci, cj, T, _spring_along_tangent(state["contact_spring"], len(ci),
+        hist = (ci, cj, S, _spring_along_tangent(state["contact_spring"], len(ci),
                                                  lambda: (red[cj] - red[ci] + S) @ H.T))
         self._setup(np.array(state["reduced"], np.float64), img.copy(), state["radii"], np.array(state["cell"]),
                     state["velocities"], state["spins"], state["cell_rate"], hist, state["contact_moment"],

@@ -70,10 +70,10 @@ def _pair_scene(pos, radii, H, skin=0.5e-3):
     return s, img, nl, work
 
 
-def _eval(s, img, v, w, r, H, nl, work, law, dt, update=True):
+def _eval(s, v, w, r, H, nl, work, law, dt, update=True):
     m = RHO * np.pi * np.asarray(r) ** 2 * THICK
     GENERAL.pair_damping(nl.meta[0], nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
-    GENERAL.pair_forces(nl.meta[0], nl.i, nl.j, nl.T, s, img, v, w, np.asarray(r, float), 1.0 / m, H, np.zeros((2, 2)),
+    GENERAL.pair_forces(nl.meta[0], nl.i, nl.j, nl.S, s, v, w, np.asarray(r, float), 1.0 / m, H, np.zeros((2, 2)),
                 nl.spring, work["fpair"], work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"],
                 law.kn, law.kt,
                 law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, law.friction > 0, update, True,
@@ -94,7 +94,7 @@ def test_pressed_and_sheared_follows_spring_then_slides():
     slip_start = cap / (KT * u * dt)  # steps until the Coulomb cap
     ft, slip = [], 0.0
     for n in range(1, int(2.5 * slip_start)):
-        _eval(s, img, v, w, r, H, nl, work, law, dt)
+        _eval(s, v, w, r, H, nl, work, law, dt)
         assert work["fn"][0] == pytest.approx(KN * delta, rel=1e-9)
         assert work["fpair"][0, 0] == pytest.approx(KN * delta, rel=1e-9)
         ft.append(work["fpair"][0, 1])
@@ -120,7 +120,7 @@ def test_spring_rotates_with_the_normal():
     theta = 0.3
     d = (2 * R - delta) * np.array([np.cos(theta), np.sin(theta)])
     s[1] = to_reduced(np.array([[0.02, 0.02]]) + d, H)[0]
-    _eval(s, img, np.zeros((2, 2)), np.zeros(2), r, H, nl, work, law, 1e-6)
+    _eval(s, np.zeros((2, 2)), np.zeros(2), r, H, nl, work, law, 1e-6)
     n = d / np.linalg.norm(d)
     f_t = work["fpair"][0] - work["fn"][0] * n  # tangential part of the force on disc 1
     assert nl.spring[0] == -100.0  # no sliding velocity: no increment
@@ -144,14 +144,14 @@ def test_contact_power_matches_particle_power():
     v, w = rng.normal(0, 0.1, (n, 2)), rng.normal(0, 50, n)
     work = dict(fpair=np.zeros((cap, 2)), tcp=np.zeros(cap), delta=np.zeros(cap), fn=np.zeros(cap),
                 inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
-    _eval(s, img, v, w, r, H, nl, work, law, 1e-6)
+    _eval(s, v, w, r, H, nl, work, law, 1e-6)
     F, tq = np.zeros((n, 2)), np.zeros(n)
     GENERAL.assemble(nl.meta[0], nl.i, nl.j, nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     p_part = np.sum(F * v) + np.sum(tq * w)
     p_cont = 0.0
     for c in np.nonzero(work["inc"][:k])[0]:
         i, j = nl.i[c], nl.j[c]
-        b = H @ (s[j] - s[i] + nl.T[c] + img[j] - img[i])
+        b = H @ (s[j] - s[i] + nl.S[c])
         nn = b / np.linalg.norm(b)
         t = np.array([-nn[1], nn[0]])
         dv = v[j] - v[i] - (w[i] * r[i] + w[j] * r[j]) * t
@@ -192,11 +192,11 @@ def test_boundary_and_corner_contacts_equal_interior(shear):
         np.testing.assert_allclose(got[4], ref[4], rtol=0, atol=1e-10 * np.abs(ref[4]).max())
 
 
-def _numpy_law(s, img, v, w, r, m, H, Hdot, i, j, T, spring, law, dt):
+def _numpy_law(s, v, w, r, m, H, Hdot, i, j, S, spring, law, dt):
     """The contact law of contact.py's module docstring written out in NumPy over all pairs at once, as an
     independent reference: per-pair force on j, n x f, overlap, normal force, contact flag, new spring, net
     F and tq per disc, the moment M = sum f (x) d and the step's friction / viscous energy increments."""
-    d = (s[j] - s[i]) + (T + img[j] - img[i])
+    d = (s[j] - s[i]) + S
     b = d @ H.T
     dist = np.hypot(b[:, 0], b[:, 1])
     rr = r[i] + r[j]
@@ -250,19 +250,19 @@ def test_pair_forces_match_an_independent_numpy_law(parallel):
     Hdot = np.array([[0.0, 0.0], [0.0, -2.0 * H[1, 1]]])
     law = ContactLaw(KN, KT, 0.5, normal_damping=0.3, tangential_damping=0.2)
     m = RHO * np.pi * r ** 2 * THICK
-    i, j, T = nl.i[:npair], nl.j[:npair], nl.T[:npair]
-    d = (s[j] - s[i]) + (T + img[j] - img[i])
+    i, j, S = nl.i[:npair], nl.j[:npair], nl.S[:npair]
+    d = (s[j] - s[i]) + S
     ov = r[i] + r[j] - np.hypot(*(d @ H.T).T)
     nl.spring[:npair] = rng.uniform(-1.5, 1.5, npair) * law.friction * KN * np.abs(ov)  # a third beyond the cap
     spring0 = nl.spring[:npair].copy()
     dt = 1e-6
-    ref = _numpy_law(s, img, v, w, r, m, H, Hdot, i, j, T, spring0, law, dt)
+    ref = _numpy_law(s, v, w, r, m, H, Hdot, i, j, S, spring0, law, dt)
     touch = ref["inc"] == 1
     assert 0.2 * npair < touch.sum() < npair - 20  # open pairs and contacts both
     k = step_kernels(Features.general(parallel=parallel))
     k.pair_damping(npair, nl.i, nl.j, 1.0 / m, law.kn, law.normal_damping, work["cdamp"])
     F, tq = np.full((len(r), 2), np.nan), np.full(len(r), np.nan)
-    bad = k.pair_forces(npair, nl.i, nl.j, nl.T, s, img, v, w, r, 1.0 / m, H, Hdot, nl.spring, work["fpair"],
+    bad = k.pair_forces(npair, nl.i, nl.j, nl.S, s, v, w, r, 1.0 / m, H, Hdot, nl.spring, work["fpair"],
                         work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"], law.kn, law.kt,
                         law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, True, True, True,
                         F, tq, work["M"], work["energy"])

@@ -238,9 +238,9 @@ class TestCodeIsLeftOut:
             sim.kernels = lambda: k
             sim._static_forces_now()
             counts[prefetch] = _pair_kernel_text(k.pair_forces.inspect_asm()).count("prefetch")
-        # 10 prefetches in the source (contact._gather_pairs and _add_pairs, full law, serial build); the
+        # 9 prefetches in the source (contact._gather_pairs and _add_pairs, full law, serial build); the
         # compiler may copy some
-        assert counts[False] == 0 and counts[True] >= 10, counts
+        assert counts[False] == 0 and counts[True] >= 9, counts
 
     @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
     @pytest.mark.parametrize("features", [Features(), Features(parallel=True), Features(friction=False),

@@ -10,12 +10,12 @@ from .helpers import KN, KT, RHO, THICK, random_gas
 
 def _listed(nl):
     k = nl.n_pairs
-    return {(int(a), int(b), int(c), int(d)) for a, b, (c, d) in zip(nl.i[:k], nl.j[:k], nl.T[:k])}
+    return {(int(a), int(b), int(c), int(d)) for a, b, (c, d) in zip(nl.i[:k], nl.j[:k], nl.S[:k])}
 
 
 def _check_sorted_and_csr(nl, n):
     k = nl.n_pairs
-    keys = list(zip(nl.i[:k], nl.j[:k], nl.T[:k, 0], nl.T[:k, 1]))
+    keys = list(zip(nl.i[:k], nl.j[:k], nl.S[:k, 0], nl.S[:k, 1]))
     assert keys == sorted(keys)
     assert len(set(keys)) == k
     for p in range(n):
@@ -38,7 +38,7 @@ def test_matches_brute_force_random_and_sheared(shear):
     skin = 0.4e-3
     nl = nb.allocate(s, img, r, H, skin)
     assert not nl.overflow and nl.meta[3] == 0  # cell-list path
-    assert _listed(nl) == nb.brute_force_pairs(s, img, r, H, skin)
+    assert _listed(nl) == nb.brute_force_pairs(s, r, H, skin)
     _check_sorted_and_csr(nl, n)
 
 
@@ -51,7 +51,7 @@ def test_small_cell_self_images():
     skin = 0.3e-3
     nl = nb.allocate(s, img, r, H, skin)
     assert nl.meta[3] == 1
-    ref = nb.brute_force_pairs(s, img, r, H, skin)
+    ref = nb.brute_force_pairs(s, r, H, skin)
     assert any(i == j for i, j, _, _ in ref)
     assert _listed(nl) == ref
     _check_sorted_and_csr(nl, 3)
@@ -88,16 +88,24 @@ def test_list_stays_valid_through_rebuilds_on_deforming_sheared_cell():
         nl = sim._nl
         listed = _listed(nl)
         # every pair within contact distance (+ the remaining skin margin, 0 here) must be listed
-        touching = nb.brute_force_pairs(sim._s, sim._img, r, sim.cell, 0.0)
+        touching = nb.brute_force_pairs(sim._s, r, sim.cell, 0.0)
         assert touching <= listed
         _check_sorted_and_csr(nl, 120)
     assert sim._nl.meta[2] - rebuilds0 > 5  # the scene did rebuild many times
     nl = sim._nl.copy()
     nb.update(nl, sim._s, sim._img, r, sim.cell)
-    assert _listed(nl) == nb.brute_force_pairs(sim._s, sim._img, r, sim.cell, nl.skin)
+    assert _listed(nl) == nb.brute_force_pairs(sim._s, r, sim.cell, nl.skin)
 
 
-def test_spring_history_survives_rebuild():
+def _unwrapped_keys(nl, img):
+    """{(i, j, T): spring} with T = S - img_j + img_i, the shift that does not change when discs wrap."""
+    k = nl.n_pairs
+    i, j = nl.i[:k].astype(np.int64), nl.j[:k].astype(np.int64)
+    T = nl.S[:k] - img[j] + img[i]
+    return {(int(a), int(b), int(c), int(d)): sp for a, b, (c, d), sp in zip(i, j, T, nl.spring[:k])}
+
+
+def test_spring_history_survives_wraps_and_rebuild():
     rng = np.random.default_rng(5)
     n = 60
     r = rng.uniform(0.8e-3, 1.2e-3, n)
@@ -106,16 +114,46 @@ def test_spring_history_survives_rebuild():
     nl = nb.allocate(s, img, r, H, 0.5e-3)
     k = nl.n_pairs
     nl.spring[:k] = rng.normal(size=k)
-    before = {key: sp for key, sp in zip(sorted(_listed(nl)), nl.spring[:k])}
-    # wrap-invariance of the key: shift everything across the boundary, images compensate
+    before = _unwrapped_keys(nl, img)
+    # move every disc across the boundary as the drift does: s wraps, the image counters take the cells, and
+    # each wrapped disc's pairs' shifts move with it (shift_pairs), so every branch d = s_j - s_i + S is unchanged
     s2, w = wrap(s + 0.5)
     img2 = img + w
-    nb.update(nl, s2, img2, r, H)
-    after = {(int(a), int(b), int(c), int(d)): sp
-             for a, b, (c, d), sp in zip(nl.i[:nl.n_pairs], nl.j[:nl.n_pairs], nl.T[:nl.n_pairs], nl.spring)}
+    S_before = nl.S[:k].copy()
+    for p in range(n):
+        for a in range(2):
+            if w[p, a]:
+                nb.shift_pairs(p, a, int(w[p, a]), nl.csr_start, nl.csr_ent, nl.S)
+    ii, jj = nl.i[:k].astype(np.int64), nl.j[:k].astype(np.int64)
+    # the same branches up to the rounding of s + 0.5 (wrong by whole cells without the moved shifts)
+    np.testing.assert_allclose((s2[jj] - s2[ii]) + nl.S[:k], (s[jj] - s[ii]) + S_before, rtol=0, atol=1e-12)
+    assert np.any(nl.S[:k] != S_before)  # some shifts did move
+    nb.update(nl, s2, img2, r, H)  # the rebuild finds the same pairs and keeps their springs
+    after = _unwrapped_keys(nl, img2)
     assert set(after) == set(before)
     for key in before:
         assert after[key] == before[key]
+    assert _listed(nl) == nb.brute_force_pairs(s2, r, H, nl.skin)
+
+
+def test_shift_pairs_moves_a_self_image_pair_not_at_all():
+    # a disc touching its own image is both i and j of that pair: the two moves cancel
+    r = np.array([1.0e-3, 0.6e-3, 0.8e-3])
+    H = np.array([[2.2e-3, 0.5e-3], [0.0, 6e-3]])
+    s = np.array([[0.1, 0.2], [0.6, 0.5], [0.3, 0.8]])
+    nl = nb.allocate(s, np.zeros((3, 2), np.int64), r, H, 0.3e-3)
+    k = nl.n_pairs
+    own = np.nonzero(nl.i[:k] == nl.j[:k])[0]
+    assert own.size
+    S0 = nl.S[:k].copy()
+    nb.shift_pairs(0, 0, 3, nl.csr_start, nl.csr_ent, nl.S)
+    mine = (nl.i[:k] == 0) | (nl.j[:k] == 0)
+    self0 = mine & (nl.i[:k] == nl.j[:k])
+    np.testing.assert_array_equal(nl.S[:k][self0], S0[self0])
+    np.testing.assert_array_equal(nl.S[:k][mine & ~self0 & (nl.i[:k] == 0), 0], S0[mine & ~self0 & (nl.i[:k] == 0), 0] - 3)
+    np.testing.assert_array_equal(nl.S[:k][mine & ~self0 & (nl.j[:k] == 0), 0], S0[mine & ~self0 & (nl.j[:k] == 0), 0] + 3)
+    np.testing.assert_array_equal(nl.S[:k][~mine], S0[~mine])
+    np.testing.assert_array_equal(nl.S[:k][:, 1], S0[:, 1])
 
 
 class TestSkinBound:
