@@ -113,7 +113,7 @@ def _time_pair_kernel(sim, law, track, kernels, calls):
     spring, fpair, tcp, delta, fn, inc, cdamp = scratch
     kernels.pair_damping(nl.meta[0], nl.i, nl.j, sim._inv_m, la[0], la[3], cdamp)
     M, energy = np.zeros((2, 2)), np.zeros(sim._energy.shape)
-    a = (nl.meta[0], nl.i, nl.j, nl.T, sim._s, sim._img, sim._v, sim._w, sim._r, sim._inv_m, sim._H, sim._Hdot,
+    a = (nl.meta[0], nl.i, nl.j, nl.S, sim._s, sim._v, sim._w, sim._r, sim._inv_m, sim._H, sim._Hdot,
          spring, fpair, tcp, delta, fn, inc, cdamp, la[0], la[1], la[2], la[3], la[4], sim.dt, 0.5,
          bool(la[2] > 0), True, bool(track), np.array(sim._F), np.array(sim._tq), M, energy)
     kernels.pair_forces(*a)  # compile / warm
