@@ -32,7 +32,7 @@ from .memory import prefetch
 E_WORK, E_FRICTION, E_VISC_N, E_VISC_T, E_LOCAL = 0, 1, 2, 3, 4
 N_ENERGY = 5
 
-# discs per block: pairs are summed in blocks of their first disc i (pairs are sorted by (i, j, T)), so a block
+# discs per block: pairs are summed in blocks of their first disc i (pairs are sorted by (i, j, S)), so a block
 # holds the same contacts whatever else the list holds (skin, rebuild timing); fixed, so sums do not depend on threads
 DISC_BLOCK = 1024
 N_PART = 7

@@ -7,10 +7,11 @@ S lexicographically positive) and the integer image shift S of the wrapped posit
 
 When a disc wraps (its s component leaves [0, 1) and its image counter img moves by k), the drift moves S
 of each of its pairs by -k (as i) or +k (as j), through the CSR table below (integrate._wrap_range), so
-T = S - img_j + img_i is the same for a pair all its life: the unwrapped shift, which the lists given to
-``allocate`` from outside are converted from. The pair kernel reads one shift per pair instead of T and
-both discs' image counters (measured: README, "Performance"); the sum (s_j - s_i) + S is the same number,
-bit for bit, as (s_j - s_i) + (T + img_j - img_i) (small integers, exact).
+T = S - img_j + img_i (the unwrapped shift) stays the same for a pair all its life. Histories given to
+``allocate`` carry S for the positions they come with (Simulation converts contacts given for unwrapped
+positions on entry). The pair kernel reads one shift per pair instead of T and both discs' image counters
+(measured: README, "Performance"); the sum (s_j - s_i) + S is the same number, bit for bit, as
+(s_j - s_i) + (T + img_j - img_i) (small integers, exact).
 Pairs are kept sorted by the key (i, j, S) at each rebuild (equivalently (i, j, T): the two differ by a
 constant per (i, j)), so the order in which contact forces are summed is independent of when the list was
 rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in key order

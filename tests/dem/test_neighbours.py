@@ -136,24 +136,47 @@ def test_spring_history_survives_wraps_and_rebuild():
     assert _listed(nl) == nb.brute_force_pairs(s2, r, H, nl.skin)
 
 
-def test_shift_pairs_moves_a_self_image_pair_not_at_all():
-    # a disc touching its own image is both i and j of that pair: the two moves cancel
-    r = np.array([1.0e-3, 0.6e-3, 0.8e-3])
-    H = np.array([[2.2e-3, 0.5e-3], [0.0, 6e-3]])
-    s = np.array([[0.1, 0.2], [0.6, 0.5], [0.3, 0.8]])
-    nl = nb.allocate(s, np.zeros((3, 2), np.int64), r, H, 0.3e-3)
+def test_shift_pairs_moves_each_role_and_leaves_a_self_image_pair():
+    # a thin cell (all-image path): disc 1 touches its own image and has pairs where it is i and where it is j;
+    # disc 3 touches only its own image
+    r = np.array([1.0e-3, 1.05e-3, 0.8e-3, 1.1e-3])
+    H = np.array([[2.3e-3, 0.0], [0.0, 9e-3]])
+    s = np.array([[0.5, 0.1], [0.2, 0.32], [0.6, 0.5], [0.4, 0.75]])
+    nl = nb.allocate(s, np.zeros((4, 2), np.int64), r, H, 0.3e-3)
     k = nl.n_pairs
-    own = np.nonzero(nl.i[:k] == nl.j[:k])[0]
-    assert own.size
+    i, j = nl.i[:k], nl.j[:k]
+    own = (i == 1) & (j == 1)
+    as_i = (i == 1) & (j != 1)
+    as_j = (j == 1) & (i != 1)
+    others = (i != 1) & (j != 1)
+    assert own.any() and as_i.any() and as_j.any() and others.any()  # every case is present
     S0 = nl.S[:k].copy()
-    nb.shift_pairs(0, 0, 3, nl.csr_start, nl.csr_ent, nl.S)
-    mine = (nl.i[:k] == 0) | (nl.j[:k] == 0)
-    self0 = mine & (nl.i[:k] == nl.j[:k])
-    np.testing.assert_array_equal(nl.S[:k][self0], S0[self0])
-    np.testing.assert_array_equal(nl.S[:k][mine & ~self0 & (nl.i[:k] == 0), 0], S0[mine & ~self0 & (nl.i[:k] == 0), 0] - 3)
-    np.testing.assert_array_equal(nl.S[:k][mine & ~self0 & (nl.j[:k] == 0), 0], S0[mine & ~self0 & (nl.j[:k] == 0), 0] + 3)
-    np.testing.assert_array_equal(nl.S[:k][~mine], S0[~mine])
-    np.testing.assert_array_equal(nl.S[:k][:, 1], S0[:, 1])
+    nb.shift_pairs(1, 0, 3, nl.csr_start, nl.csr_ent, nl.S)
+    S1 = nl.S[:k]
+    np.testing.assert_array_equal(S1[own], S0[own])
+    np.testing.assert_array_equal(S1[as_i, 0], S0[as_i, 0] - 3)
+    np.testing.assert_array_equal(S1[as_j, 0], S0[as_j, 0] + 3)
+    np.testing.assert_array_equal(S1[others], S0[others])
+    np.testing.assert_array_equal(S1[:, 1], S0[:, 1])
+
+
+def test_drift_moves_the_shifts_of_wrapping_discs_between_rebuilds():
+    # a skin wide enough that the list is never rebuilt, so nothing but the drift's wraps keeps the shifts right
+    pos, r, H = random_gas(120, solid_fraction=0.5, seed=3)
+    rng = np.random.default_rng(8)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=1e-6, skin=3e-3,
+                     velocities=rng.normal(0, 1.0, (120, 2)))
+    img0, rebuilds0 = sim._img.copy(), int(sim._nl.meta[2])
+    sim.run(300, CellControl(("strain", "strain"), strain_rate=(0.0, 0.0)), record_every=300)
+    nl = sim._nl
+    assert int(nl.meta[2]) == rebuilds0  # no rebuild
+    assert np.count_nonzero(sim._img != img0) >= 3  # several discs wrapped
+    k = nl.n_pairs
+    i, j = nl.i[:k].astype(np.int64), nl.j[:k].astype(np.int64)
+    b = (sim._s[j] - sim._s[i] + nl.S[:k]) @ np.asarray(sim.cell).T
+    # every listed branch is still a short one (a shift one cell off would give a branch of about a cell)
+    assert np.hypot(b[:, 0], b[:, 1]).max() < 2 * r.max() + 2 * nl.skin
+    assert nb.brute_force_pairs(sim._s, r, sim.cell, 0.0) <= _listed(nl)
 
 
 class TestSkinBound:
