@@ -52,6 +52,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-energy", action="store_true",
                         help="run without the energy counters (the pipeline keeps them; LAMMPS keeps none, so this "
                              "is the like-for-like step)")
+    parser.add_argument("--scaling", action="store_true",
+                        help="ns per particle-step at every size of --sizes, in one process, the sizes taking turns "
+                             "(--repeats rounds of --steps steps each; scaling.py)")
+    parser.add_argument("--sizes", default=None, metavar="N,N,...",
+                        help="disc counts for --scaling (default 1000,4000,16000,64000,256000)")
     parser.add_argument("--against", metavar="REV", default=None,
                         help="time this engine against the engine of git revision REV in one process, alternating, "
                              "and compare their final states (against.py)")
@@ -275,7 +280,19 @@ def main(args) -> int:
         print("bench: --against cannot be combined with --specialisation or --vs-lammps; run them separately",
               file=sys.stderr)
         return 2
-    if args.specialisation:
+    modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
+                             ("--against", bool(args.against))) if on]
+    if len(modes) > 1:
+        print(f"bench: {' and '.join(modes)} are separate measurements; run them one at a time", file=sys.stderr)
+        return 2
+    if args.sizes is not None and not args.scaling:
+        print("bench: --sizes is for --scaling (a single run takes --particles)", file=sys.stderr)
+        return 2
+    if args.scaling:
+        from pipeline.bench.scaling import DEFAULT_SIZES, bench_scaling as measure, print_scaling as report
+        if args.sizes is None:
+            args.sizes = DEFAULT_SIZES
+    elif args.specialisation:
         from pipeline.bench.features import bench_features as measure, print_table as report
     elif args.against:
         from pipeline.bench.against import bench_against as measure, print_against as report
