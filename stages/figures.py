@@ -67,16 +67,30 @@ def figure4(cfg, b, slip) -> dict[str, bytes]:
     return _save(fig, cfg, "fig4_void_ratio")
 
 
-def _tiled_polygons(cells) -> tuple[list[np.ndarray], np.ndarray]:
-    """Polygons and their face index, repeated at the 8 neighbouring images so the cell is tiled."""
+#: fraction of the drawn box's width and height by which a polygon's bounding box may miss the box and still be drawn
+#: (far more than a polygon's edge line reaches: 0.1 pt)
+TILE_MARGIN = 0.01
+
+
+def _tiled_polygons(cells, margin: float = TILE_MARGIN) -> tuple[list[np.ndarray], np.ndarray]:
+    """Polygons (vertices (k, 2), m) and their face index, at the cell's image and its 8 neighbouring images, so
+    that the drawn box [0, H_00] x [0, H_11] is tiled; a copy whose bounding box lies outside the box (widened by
+    ``margin``) is left out: the axes would clip all of it away, and the PDF of Fig. 5 took 18.6 s to write
+    with all nine copies of every polygon (one to three copies reach the box). Image-major order, as drawn."""
     polys = cells.polygons()
     H = cells.cell
+    lo = np.array([p.min(axis=0) for p in polys]).reshape(-1, 2)
+    hi = np.array([p.max(axis=0) for p in polys]).reshape(-1, 2)
+    box = np.array([H[0, 0], H[1, 1]])
+    pad = margin * box
     out, idx = [], []
     for a in (-1, 0, 1):
         for c in (-1, 0, 1):
             t = H @ np.array([a, c])
-            out.extend(p + t for p in polys)
-            idx.append(np.arange(len(polys)))
+            reach = np.all((hi + t >= -pad) & (lo + t <= box + pad), axis=1)
+            keep = np.flatnonzero(reach)
+            out.extend(polys[k] + t for k in keep)
+            idx.append(keep)
     return out, np.concatenate(idx)
 
 
