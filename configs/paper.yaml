@@ -21,7 +21,7 @@ integration:
   dt: 1.0e-6                    # paper
   max_dt_fraction: 0.5          # open: conservative Gershgorin estimate; refuse dt above half of it
   allow_unstable_dt: false
-  skin_ratio: 0.03              # open: Verlet skin 3 % of d50: the fastest step of 0.01-0.1 d50 (results do not depend on it)
+  skin_ratio: 0.07              # open: Verlet skin 7 % of d50: the fastest biaxial stage of 0.03-0.2 d50 (results do not depend on it)
   track_energy: true            # the energy balance is reported for the paper scene
 packing:
   initial_solid_fraction: 0.45  # open: a random gas well below jamming, placed without overlap

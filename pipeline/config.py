@@ -64,7 +64,7 @@ class IntegrationConfig(Section):
     max_dt_fraction: float = Field(0.5, gt=0, le=1.0,
                                    description="largest allowed dt / dt_crit (critical estimate) [1]")
     allow_unstable_dt: bool = Field(False, description="run even if dt exceeds max_dt_fraction * dt_crit")
-    skin_ratio: float = Field(0.03, gt=0, le=2.0, description="Verlet skin / d50 [1]")
+    skin_ratio: float = Field(0.07, gt=0, le=2.0, description="Verlet skin / d50 [1]")
     track_energy: bool = Field(True, description="book the energy balance (work, elastic, dissipation)")
 
 
