@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .run import ROOT, _cache_dir, bench_simulation, build_scene, loading_control
+from .run import ROOT, _cache_dir, bench_config, bench_simulation, build_scene, loading_control
 
 ENGINE = "pipeline/dem"
 
@@ -60,11 +60,10 @@ def engine_at(rev: str):
 def bench_against(args, log=lambda m: None) -> dict:
     import numba
 
-    from pipeline.config import load_config
     from pipeline.dem import Simulation
 
     other = engine_at(args.against)  # before any work: a bad revision fails here
-    cfg = load_config(args.config)
+    cfg = bench_config(args)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
     control = loading_control(cfg)

@@ -35,13 +35,12 @@ VARIANTS = {
 def bench_features(args, log=lambda m: None) -> dict:
     import numba
 
-    from pipeline.bench.run import build_scene, loading_control
-    from pipeline.config import load_config
+    from pipeline.bench.run import bench_config, build_scene, loading_control
     from pipeline.dem import Simulation
     from pipeline.dem.kernels import Features, step_kernels
     from stages.common import contact_law, simulation_kwargs
 
-    cfg = load_config(args.config)
+    cfg = bench_config(args)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
     base = contact_law(cfg, local_damping=cfg.biaxial.local_damping)

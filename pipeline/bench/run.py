@@ -43,6 +43,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--packing", default=None,
                         help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
     parser.add_argument("--no-sort", action="store_true", help="keep the particle order of the packing")
+    parser.add_argument("--skin", type=float, default=None, metavar="RATIO",
+                        help="Verlet skin / d50 for both codes (default: the config's integration.skin_ratio)")
     parser.add_argument("--prefetch", choices=("auto", "on", "off"), default="auto",
                         help="software prefetch in the pair loop: auto (from kernels.PREFETCH_MIN_PARTICLES "
                              "discs on, the engine's choice), on or off (to measure it)")
@@ -185,6 +187,23 @@ def loading_control(cfg):
                        max_strain_rate=cfg.biaxial.max_strain_rate_factor * rate)
 
 
+def bench_config(args):
+    """The config of --config, with --skin (if given) as its integration.skin_ratio, validated as the config's
+    own field is (ValueError naming --skin)."""
+    from pydantic import ValidationError
+
+    from pipeline.config import load_config
+    cfg = load_config(args.config)
+    if getattr(args, "skin", None) is None:
+        return cfg
+    try:
+        integ = type(cfg.integration).model_validate({**cfg.integration.model_dump(), "skin_ratio": args.skin})
+    except ValidationError as exc:
+        raise ValueError(f"--skin {args.skin}: {exc.errors()[0]['msg']} (a Verlet skin in units of d50, "
+                         f"e.g. 0.07)") from None
+    return cfg.model_copy(update={"integration": integ})
+
+
 def bench_simulation(engine, cfg, sc, args):
     """A Simulation of class ``engine`` (this engine's, or another revision's: against.py) on the bench scene
     ``sc`` with the biaxial stage's law and the options --threads, --no-energy and --prefetch."""
@@ -208,11 +227,10 @@ def choose_prefetch(sim, choice: str) -> None:
 def bench(args, log=lambda m: None) -> dict:
     import numba
 
-    from pipeline.config import load_config
     from pipeline.dem import Simulation
     from stages.biaxial import loading_schedule
 
-    cfg = load_config(args.config)
+    cfg = bench_config(args)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
     sim = bench_simulation(Simulation, cfg, sc, args)

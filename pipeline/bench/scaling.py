@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from .run import bench_simulation, build_scene, engine_bytes, loading_control
+from .run import bench_config, bench_simulation, build_scene, engine_bytes, loading_control
 
 DEFAULT_SIZES = "1000,4000,16000,64000,256000"
 
@@ -90,11 +90,10 @@ def summarise(runs: dict, work: dict) -> dict:
 def bench_scaling(args, log=lambda m: None) -> dict:
     import numba
 
-    from pipeline.config import load_config
     from pipeline.dem import Simulation
 
     sizes = parse_sizes(args.sizes)  # before any work: a bad list fails here
-    cfg = load_config(args.config)
+    cfg = bench_config(args)
     numba.set_num_threads(int(args.threads))
     control = loading_control(cfg)
     sims, scenes, how = {}, {}, {}

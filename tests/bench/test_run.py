@@ -128,3 +128,23 @@ def test_against_refuses_an_unknown_revision_and_other_modes(capsys):
     add_arguments(p)
     assert run.main(p.parse_args(["--against", "HEAD", "--vs-lammps"])) == 2
     assert "--against cannot be combined" in capsys.readouterr().err
+
+
+def test_skin_option_overrides_the_configs_skin_for_both_codes():
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    base = load_config(REPO_ROOT / "configs" / "paper.yaml")
+    cfg = run.bench_config(p.parse_args(["--skin", "0.03"]))
+    assert cfg.integration.skin_ratio == 0.03 != base.integration.skin_ratio
+    assert cfg.integration.model_dump(exclude={"skin_ratio"}) == base.integration.model_dump(exclude={"skin_ratio"})
+    assert cfg.scene == base.scene and cfg.contact == base.contact
+    assert run.bench_config(p.parse_args([])).integration.skin_ratio == base.integration.skin_ratio
+
+
+def test_a_bad_skin_is_refused_before_any_work(capsys):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    for bad, why in (("0", "greater than 0"), ("3", "less than or equal to 2")):
+        assert run.main(p.parse_args(["--skin", bad, "--particles", "7"])) == 1
+        err = capsys.readouterr().err
+        assert f"--skin {float(bad)}" in err and why in err, err
