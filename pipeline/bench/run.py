@@ -294,14 +294,13 @@ def main(args) -> int:
     if args.repeats < 1:
         print(f"bench: --repeats must be at least 1 (got {args.repeats})", file=sys.stderr)
         return 1
-    if args.against and (args.specialisation or args.vs_lammps):
-        print("bench: --against cannot be combined with --specialisation or --vs-lammps; run them separately",
-              file=sys.stderr)
-        return 2
     modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
                              ("--against", bool(args.against))) if on]
     if len(modes) > 1:
         print(f"bench: {' and '.join(modes)} are separate measurements; run them one at a time", file=sys.stderr)
+        return 2
+    if args.against and args.vs_lammps:
+        print("bench: --against cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
         return 2
     if args.sizes is not None and not args.scaling:
         print("bench: --sizes is for --scaling (a single run takes --particles)", file=sys.stderr)
