@@ -7,6 +7,7 @@ register, writes nothing and never faults (whatever the address, also past an ar
 a result; it only costs an instruction, which is why kernels.Features turns it on for large scenes only
 (README, "Performance").
 """
+import numpy as np
 from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
@@ -36,3 +37,47 @@ def prefetch(typingctx, a, idx):
         return context.get_dummy_value()
 
     return types.void(a, idx), codegen
+
+
+#: blocks at least this long are put on 2 MB pages (pack); smaller ones would only round the memory up
+HUGE_MIN_BYTES = 1 << 20
+_HUGE_PAGE = 2 << 20
+_ALIGN = 64  # a cache line: no two arrays share one
+
+
+def pack(arrays):
+    """Copies of ``arrays`` (ndarrays) laid out one after another, each at a cache-line boundary, in one fresh
+    block of anonymous memory; a block of HUGE_MIN_BYTES or more starts at a 2 MB boundary and the kernel is
+    asked to back it with 2 MB pages (Linux transparent huge pages, madvise; where they are refused or unknown the
+    block has ordinary pages and works the same). Returns the copies: C-contiguous, writeable, equal bit for bit,
+    each keeping the block alive.
+
+    Why: in a process that has allocated much before, or holds several scenes, an array's 4 kB pages can lie
+    anywhere in physical memory, and pages that collide in the physically indexed L2 cost misses (a scaling run
+    measured its 16000-disc scene 20 - 30 % slower than in a process of its own; README, "Performance"). One
+    block on 2 MB pages is physically contiguous and needs one TLB entry per 2 MB. Nothing changed in a fresh
+    process of one scene."""
+    import mmap
+    arrays = [np.ascontiguousarray(a) for a in arrays]
+    offsets, size = [], 0
+    for a in arrays:
+        offsets.append(size)
+        size += -(-max(a.nbytes, 1) // _ALIGN) * _ALIGN
+    huge = size >= HUGE_MIN_BYTES and hasattr(mmap, "MADV_HUGEPAGE")
+    # whole 2 MB pages from a 2 MB boundary on (a huge page is only given for a fully advised, aligned 2 MB)
+    length = -(-size // _HUGE_PAGE) * _HUGE_PAGE if huge else size
+    # private: shared anonymous memory is shmem, whose huge pages are configured apart (mostly off)
+    block = mmap.mmap(-1, max(1, length + (_HUGE_PAGE if huge else 0)), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    raw = np.frombuffer(block, np.uint8)
+    start = (-raw.ctypes.data) % _HUGE_PAGE if huge else 0
+    if huge:
+        try:
+            block.madvise(mmap.MADV_HUGEPAGE, start, length)
+        except OSError:  # huge pages switched off for this process or kernel: ordinary pages
+            pass
+    out = []
+    for a, off in zip(arrays, offsets):
+        view = raw[start + off:start + off + a.nbytes].view(a.dtype).reshape(a.shape)
+        view[...] = a
+        out.append(view)
+    return out

@@ -34,6 +34,7 @@ from .space import face_heights
 
 
 _SCRATCH = ("head", "nxt", "old_i", "old_j", "old_S", "old_sp")  # NeighbourList fields a rebuild sets before use
+_PAIR_FIELDS = ("i", "j", "S", "spring")  # (capacity, ...) arrays whose first n_pairs entries are the list
 # dtype of the pair indices i, j and shifts S: the pair kernel streams them every step, and 32 bits (2^31 discs,
 # shifts up to 2^31 cells) halve those 32 of its ~100 bytes per pair (measured: README, "Performance")
 PAIR_INT = np.int32
@@ -84,6 +85,27 @@ class NeighbourList:
         return (self.i, self.j, self.S, self.spring, self.meta, self.csr_start, self.csr_ent,
                 self.s_ref, self.img_ref, self.H_ref, self.head, self.nxt,
                 self.old_i, self.old_j, self.old_S, self.old_sp)
+
+    def copy_into(self, dst):
+        """Copy this list into ``dst`` (a list of the same shapes, e.g. an earlier copy()), in place: of the
+        per-pair arrays only the n_pairs entries in use (and of csr_ent 2 n_pairs; nothing reads beyond them
+        before a rebuild writes them), and, like copy(), no scratch array."""
+        k = self.n_pairs
+        for name, v in self.__dict__.items():
+            if not isinstance(v, np.ndarray):
+                setattr(dst, name, v)
+            elif name in _PAIR_FIELDS:
+                np.copyto(getattr(dst, name)[:k], v[:k])
+            elif name == "csr_ent":
+                np.copyto(dst.csr_ent[:2 * k], v[:2 * k])
+            elif name not in _SCRATCH:
+                np.copyto(getattr(dst, name), v)
+
+    def same_shapes(self, other):
+        """True if every array field of ``other`` has this list's shape and dtype (copy_into can fill it)."""
+        return all(not isinstance(v, np.ndarray) or (v.shape == getattr(other, k).shape
+                                                      and v.dtype == getattr(other, k).dtype)
+                   for k, v in self.__dict__.items())
 
     def copy(self):
         """An independent copy. The scratch arrays (head, nxt, old_*) come new and zeroed, not copied: a rebuild

@@ -13,6 +13,7 @@ from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LO
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
 from .measure import contact_stats, stress as _stress
+from .memory import pack
 from .neighbours import allocate, grow
 from .space import to_cartesian, to_reduced, wrap
 from .stability import InstabilityError, critical_time_step, disc_masses
@@ -78,6 +79,12 @@ _ENERGY_TOLERANCE = 0.1  # energy created in one block, as a fraction of the ene
 
 
 _MIN_PARTICLES_PER_THREAD = 4096
+# the Simulation's arrays (as _<name>) that _pack moves into one block with the neighbour list's: those of every step
+_PACKED = ("s", "img", "v", "w", "r", "inv_m", "inv_I", "F", "tq", "fpair", "tcp", "delta", "fn", "inc", "cdamp",
+           "pair_scratch")
+# the Simulation's arrays (as _<name>) that a block's backup holds, besides the neighbour list
+_BACKUP = ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair", "tcp", "delta", "fn", "inc", "cdamp")
+_PAIR_OUTPUTS = ("fpair", "tcp", "delta", "fn", "inc", "cdamp")  # (list capacity, ...) arrays
 
 
 @contextmanager
@@ -158,6 +165,7 @@ class Simulation:
         self._tq = np.zeros(n)
         self._out = np.zeros(5, np.int64)
         self._pair_scratch = pair_scratch(1)
+        self._backup = None  # _snapshot's arrays, reused from block to block
         self.step = 0
         # skin tests that measured every disc's displacement (the speed bound could not settle them: integrate)
         self.displacement_measures = 0
@@ -174,6 +182,7 @@ class Simulation:
             hist = self._sorted_history(*hist)
         self._nl = allocate(self._s, self._img, self._r, self._H, self.skin, history=hist)
         self._alloc_pair_work()
+        self._pack()
         self._law = law
         self._law_arr = law.as_array()
         M_static = self._static_forces()
@@ -214,6 +223,17 @@ class Simulation:
         self._fn = np.zeros(cap)
         self._inc = np.zeros(cap, np.uint8)
         self._cdamp = np.zeros(cap)
+
+    def _pack(self):
+        """Move the arrays the step loop reads and writes (_PACKED and the list's) into one block of memory
+        (memory.pack: contiguous, on 2 MB pages where the system gives them; every value stays as it was). Called
+        wherever they are allocated anew."""
+        nl = self._nl
+        fields = [f.name for f in dataclasses.fields(nl) if isinstance(getattr(nl, f.name), np.ndarray)]
+        packed = pack([getattr(self, "_" + k) for k in _PACKED] + [getattr(nl, f) for f in fields])
+        for k, a in zip(_PACKED, packed):
+            setattr(self, "_" + k, a)
+        self._nl = dataclasses.replace(nl, **dict(zip(fields, packed[len(_PACKED):])))
 
     def _static_forces(self):
         """Forces of the current configuration with the stored springs (no increments, no dashpots)."""
@@ -312,17 +332,31 @@ class Simulation:
 
     # ------------------------------------------------------------------ running
     def _snapshot(self):
-        return dict(s=self._s.copy(), img=self._img.copy(), v=self._v.copy(), w=self._w.copy(),
-                    H=self._H.copy(), Hdot=self._Hdot.copy(), M=self._M.copy(), energy=self._energy.copy(),
-                    F=self._F.copy(), tq=self._tq.copy(), nl=self._nl.copy(), fpair=self._fpair.copy(),
-                    tcp=self._tcp.copy(), delta=self._delta.copy(), fn=self._fn.copy(), inc=self._inc.copy(),
-                    cdamp=self._cdamp.copy())
+        """The state a failed block rolls back to (_restore): copied into the previous block's backup where every
+        shape still fits (a backup is read only within its block), else into new arrays, so a run call does not
+        allocate (and fault in) ~600 bytes per disc for it."""
+        b = self._backup
+        if (b is None or not self._nl.same_shapes(b["nl"])
+                or any(b[k].shape != getattr(self, "_" + k).shape for k in _BACKUP)):
+            b = {k: getattr(self, "_" + k).copy() for k in _BACKUP}
+            b["nl"] = self._nl.copy()
+            self._backup = b
+            return b
+        k = self._nl.n_pairs
+        for name in _BACKUP:
+            a = getattr(self, "_" + name)
+            if name in _PAIR_OUTPUTS:  # the pairs in use only, as the list's own arrays (NeighbourList.copy_into)
+                np.copyto(b[name][:k], a[:k])
+            else:
+                np.copyto(b[name], a)
+        self._nl.copy_into(b["nl"])
+        return b
 
     def _restore(self, b):
-        for k in ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair", "tcp", "delta", "fn",
-                  "inc", "cdamp"):
+        for k in _BACKUP:
             setattr(self, "_" + k, b[k].copy())
         self._nl = b["nl"].copy()
+        self._pack()
 
     def _ctrl_array(self, control):
         sig = control.signature()
@@ -362,11 +396,12 @@ class Simulation:
         while True:
             out = self._out
             out[:] = 0
-            nl = self._nl
             la = self._law_arr
             sets = self._threads_used()  # the pair kernel's scratch: one set per thread
             if self._pair_scratch.shape[0] != sets:
                 self._pair_scratch = pair_scratch(sets)
+                self._pack()  # new arrays for all of them, the list's too: take nl after it
+            nl = self._nl
             self.kernels().run_block(n, self._s, self._img, self._v, self._w, self._r, self._inv_m, self._inv_I,
                                      self._F, self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(),
                                      self._fpair, self._tcp, self._delta, self._fn, self._inc, self._cdamp, la, ctrl,
@@ -384,6 +419,7 @@ class Simulation:
                 # over blocks of first discs and open pairs add nothing, so the list's capacity does not matter)
                 self._nl = grow(self._nl, self._s, self._img, self._r, self._H)
                 self._alloc_pair_work()
+                self._pack()
                 self._static_forces()
                 backup = self._snapshot()
                 continue

@@ -90,6 +90,27 @@ def test_non_finite_stress_stops_the_servo_before_it_spreads(packing):
         np.testing.assert_array_equal(after[k], before[k])  # rolled back, nothing NaN
 
 
+def test_a_failed_block_rolls_back_exactly_after_earlier_blocks(packing):
+    """The backup a failed block rolls back to is taken into the arrays of the blocks before it (and only the
+    pairs in use are copied): after three good blocks, a block that fails at its first step leaves every entry
+    of the state exactly as it was at that block's start."""
+    sim = _agitated(packing, 1e-6)
+    sim.run(300, CTRL, record_every=100)
+    sim._v[3] = [2e3, 0.0]  # disc 3 would cross half a diameter in one step
+    before = sim.state()
+    with pytest.raises(InstabilityError) as exc:
+        sim.run(100, CTRL, record_every=100)
+    assert exc.value.cause in ("jump", "overlap")
+    after = sim.state()
+    assert set(after) == set(before)
+    for k in before:
+        np.testing.assert_array_equal(after[k], before[k], err_msg=k)
+    from .test_memory import root
+    assert root(sim._s) is root(sim._nl.spring) is root(sim._fpair)  # the restored arrays packed again
+    sim._v[3] = 0.0
+    sim.run(100, CTRL, record_every=100)  # and the rolled-back state runs on
+
+
 @pytest.mark.parametrize("bad, cause", [((7, 9), "jump"), ((9, 7), "non-finite")])
 def test_the_kick_reports_the_first_failing_disc(bad, cause):
     """The kick checks every disc without stopping (its loop is vector code) and, when one fails, searches
