@@ -15,8 +15,8 @@ Parameter mapping (SI throughout, ``units si``):
             effective mass over the contacts of the input packing (:func:`gamma_n_for`).
   friction  xmu = mu; gamma_t = 0 (no tangential dashpot); ``limit_damping`` (F_n >= 0).
   loading   ``fix deform 1 y erate -eps_rate remap x`` (engineering rate, width fixed).
-  skin      the bench passes the config's (integration.skin_ratio d50, as the engine's);
-            0.1 d50 when ``skin=None``, d50 = median diameter of the input.
+  skin      the bench passes the config's (integration.skin_ratio d50, as the engine's); with
+            ``skin=None`` the config field's default ratio times d50, the median diameter of the input.
 """
 from __future__ import annotations
 
@@ -216,7 +216,7 @@ def run_lammps(positions, radii, cell, *, density, thickness, kn, kt, friction, 
 
     ``axial_strain_rate`` > 0 compresses: the cell height shrinks as Ly0 (1 - rate t); width fixed.
     ``normal_damping`` is our beta_n (fraction of critical); see :func:`gamma_n_for`.
-    ``skin`` defaults to 0.1 * (median diameter). ``threads`` sets OMP_NUM_THREADS and, if the
+    ``skin`` defaults to IntegrationConfig's skin_ratio default (0.07) x the median diameter. ``threads`` sets OMP_NUM_THREADS and, if the
     binary has the OPENMP package, ``-sf omp -pk omp threads``; otherwise LAMMPS runs single-
     threaded and ``lammps_threads`` says 1. ``workdir`` keeps the data/input/log files (default:
     a temporary folder that is removed).
@@ -237,7 +237,8 @@ def run_lammps(positions, radii, cell, *, density, thickness, kn, kt, friction, 
     if not (dt > 0 and kn > 0 and kt >= 0 and density > 0 and thickness > 0):
         raise ValueError("dt, kn, density and thickness must be positive, kt >= 0")
     if skin is None:
-        skin = 0.1 * 2.0 * float(np.median(r))
+        from pipeline.config import IntegrationConfig
+        skin = IntegrationConfig().skin_ratio * 2.0 * float(np.median(r))
     gamma_n, meff_ref, how, brange = gamma_n_for(pos, r, cell, density=density, thickness=thickness,
                                                  kn=kn, normal_damping=normal_damping)
     tmp = None

@@ -30,6 +30,12 @@ def test_timings_positive(small_run):
     assert res["lammps_version"]
 
 
+def test_default_skin_is_the_config_default(small_run):
+    from pipeline.config import IntegrationConfig
+    _, r, _, res, _ = small_run
+    assert res["lammps_skin"] == pytest.approx(IntegrationConfig().skin_ratio * 2.0 * np.median(r), rel=1e-12)
+
+
 def test_disc_mass_is_rho_pi_r2_t(small_run):
     pos, r, H, res, _ = small_run
     m = RHO * np.pi * r ** 2 * THICK
