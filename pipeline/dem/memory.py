@@ -63,12 +63,18 @@ def pack(arrays):
     for a in arrays:
         offsets.append(size)
         size += -(-max(a.nbytes, 1) // _ALIGN) * _ALIGN
-    huge = size >= HUGE_MIN_BYTES and hasattr(mmap, "MADV_HUGEPAGE")
+    private = hasattr(mmap, "MAP_PRIVATE") and hasattr(mmap, "MAP_ANONYMOUS")  # POSIX; Windows has neither
+    huge = private and size >= HUGE_MIN_BYTES and hasattr(mmap, "MADV_HUGEPAGE")
     # whole 2 MB pages from a 2 MB boundary on (a huge page is only given for a fully advised, aligned 2 MB)
     length = -(-size // _HUGE_PAGE) * _HUGE_PAGE if huge else size
-    # private: shared anonymous memory is shmem, whose huge pages are configured apart (mostly off)
-    block = mmap.mmap(-1, max(1, length + (_HUGE_PAGE if huge else 0)), flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
-    raw = np.frombuffer(block, np.uint8)
+    if private:
+        # private: shared anonymous memory is shmem, whose huge pages are configured apart (mostly off)
+        block = mmap.mmap(-1, max(1, length + (_HUGE_PAGE if huge else 0)),
+                          flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+        raw = np.frombuffer(block, np.uint8)
+    else:  # one ordinary allocation, 64-byte aligned by hand
+        raw = np.empty(size + _ALIGN, np.uint8)
+        raw = raw[(-raw.ctypes.data) % _ALIGN:]
     start = (-raw.ctypes.data) % _HUGE_PAGE if huge else 0
     if huge:
         try:

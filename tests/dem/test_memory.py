@@ -98,6 +98,15 @@ class TestPack:
         out[0][:] = -1.0
         assert not np.any(arrays[0] == -1.0) and np.all(out[1] == arrays[1])  # copies, apart
 
+    def test_without_private_mappings_one_ordinary_allocation(self, monkeypatch):
+        import mmap
+        monkeypatch.delattr(mmap, "MAP_PRIVATE", raising=False)  # as on Windows
+        arrays = [np.arange(HUGE_MIN_BYTES // 8 + 5, dtype=np.float64), np.arange(7, dtype=np.int32)]
+        out = pack(arrays)
+        for a, b in zip(arrays, out):
+            assert np.array_equal(a, b) and b.dtype == a.dtype and b.ctypes.data % 64 == 0
+        assert not isinstance(root(out[0]), mmap.mmap) and root(out[0]) is root(out[1])  # one numpy block
+
     @pytest.mark.skipif(platform.system() != "Linux", reason="transparent huge pages are Linux's")
     def test_a_large_block_starts_at_a_huge_page_boundary(self):
         big = pack([np.arange(HUGE_MIN_BYTES // 8 + 1, dtype=np.float64), np.ones(3)])
