@@ -216,9 +216,9 @@ def run_lammps(positions, radii, cell, *, density, thickness, kn, kt, friction, 
 
     ``axial_strain_rate`` > 0 compresses: the cell height shrinks as Ly0 (1 - rate t); width fixed.
     ``normal_damping`` is our beta_n (fraction of critical); see :func:`gamma_n_for`.
-    ``skin`` defaults to IntegrationConfig's skin_ratio default (0.07) x the median diameter. ``threads`` sets OMP_NUM_THREADS and, if the
-    binary has the OPENMP package, ``-sf omp -pk omp threads``; otherwise LAMMPS runs single-
-    threaded and ``lammps_threads`` says 1. ``workdir`` keeps the data/input/log files (default:
+    ``skin`` defaults to the default of IntegrationConfig.skin_ratio x the median diameter.
+    ``threads`` sets OMP_NUM_THREADS and, if the binary has the OPENMP package, ``-sf omp -pk omp
+    threads``; otherwise LAMMPS runs single-threaded and ``lammps_threads`` says 1. ``workdir`` keeps the data/input/log files (default:
     a temporary folder that is removed).
 
     Returns a dict with at least lammps_ms_per_step, lammps_steps, lammps_particles,

@@ -353,9 +353,10 @@ class Simulation:
         return b
 
     def _restore(self, b):
+        # the packed arrays are copied once, by _pack, into a new block; the backup keeps its own
         for k in _BACKUP:
-            setattr(self, "_" + k, b[k].copy())
-        self._nl = b["nl"].copy()
+            setattr(self, "_" + k, b[k] if k in _PACKED else b[k].copy())
+        self._nl = b["nl"]
         self._pack()
 
     def _ctrl_array(self, control):
