@@ -84,8 +84,8 @@ def _pair_forces(npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     SCATTER builds (serial) also set F (N, 2) N and tq (N,) N m, the net force and torque per disc, equal bit
     for bit to integrate._assemble's (each disc's pairs are added in key order, starting from 0.0); else untouched.
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
-    Every output above is written (the step loop's _pair_forces_into writes some of them on a block's last
-    step only). Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
+    Every output above is written (the step loop's pair pass writes some of them on a block's last step
+    only). Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
 
     Determinism: every pair writes only its own slots (and, in SCATTER builds, which are serial, its two
     discs' F and tq); the sums (M, energies) are taken per block and the block sums are added in block order,
@@ -115,8 +115,8 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
     before the block's last step (_add_pairs says which)."""
     if SCATTER:
         _zero_forces(F, tq)
-    # set t runs a contiguous range of blocks (one set per thread; integrate._forces_kick_blocks gives each thread
-    # the same range for the forces and the kick); a serial build runs them all in order, with one
+    # set t runs a contiguous range of blocks (one set per thread, as in integrate._forces_kick_owned); a serial
+    # build runs them all in order, with one
     sets = 1 if SCATTER else scr.shape[0]
     for t in prange(sets):
         c0, c1 = _set_blocks(t, sets, part.shape[0])
@@ -124,7 +124,8 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
                 k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store)
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, -1,
+                inc)  # own_hi = -1: every pair stored, the last argument (pneed) not read
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)
@@ -132,9 +133,9 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
 
 
 def _set_blocks(t, sets, n_blocks):
-    """The blocks c0 <= c < c1 of scratch set t of sets (one set per thread): contiguous ranges, so that a
-    thread's pair pass and its gather-and-kick pass (integrate._forces_kick_blocks) cover the same blocks."""
-    return t * n_blocks // sets, (t + 1) * n_blocks // sets
+    """The blocks c0 <= c < c1 of scratch set t of sets (one set per thread): contiguous ranges, the earlier sets
+    taking the spare blocks (the later ones also gather their deferred discs: integrate._forces_kick_owned)."""
+    return (t * n_blocks + sets - 1) // sets, ((t + 1) * n_blocks + sets - 1) // sets
 
 
 def _finalise_torques(p0, p1, r, tq):
@@ -207,10 +208,14 @@ def _pair_damping(npair, pi, pj, inv_m, kn, beta_n, cdamp):
 
 
 def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr, store):
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr, store, own_hi,
+                pneed):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
-    SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order).
+    SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order); a parallel
+    build does so with own_hi >= 0, for the discs below own_hi only (the discs of the calling thread:
+    integrate._forces_kick_owned), and not at all with own_hi = -1; it then stores the forces of the pairs with
+    pneed[k] != 0 only (those that another disc's gather reads; all of them with store).
 
     In chunks of PAIR_CHUNK pairs, three passes over a chunk, with scr (N_SCRATCH, chunk) between them:
     _gather_pairs loads each pair's disc data (indirect loads: scalar code), _contact_law applies the law to
@@ -237,8 +242,8 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
                      tc, ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
         m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _add_pairs(
             c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc, F_, tq,
-            beta_n, beta_t, overlap_frac, has_friction, update, track, store, m00, m01, m10, m11, e_fr, e_vn, e_vt,
-            bad)
+            beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, pneed, m00, m01, m10, m11, e_fr,
+            e_vn, e_vt, bad)
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad
 
 
@@ -371,15 +376,16 @@ def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp,
 
 
 def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc,
-               F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, m00, m01, m10, m11, e_fr,
-               e_vn, e_vt, bad):
+               F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, pneed, m00, m01, m10,
+               m11, e_fr, e_vn, e_vt, bad):
     """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: the moment sums M_ab += f_a d_b,
     the energy sums and the first bad pair (a contact whose overlap delta exceeds overlap_frac * rmin) carried
-    through (returned, updated); SCATTER: F, tq of both discs (PREFETCH: the second disc's lines
-    PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
+    through (returned, updated); SCATTER, or own_hi >= 0 in a parallel build: F, tq of both discs (of j only if
+    j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
     Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
     for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
-    without, only what a parallel build's force gather reads (fpair, tcp), and nothing in a serial build:
+    without, only what a parallel build's force gather reads (fpair, tcp of the pairs with pneed[k] != 0; all
+    pairs with own_hi = -1), and nothing in a serial build:
     they are read only after a block of steps (records, state, snapshots), so the step loop stores them on
     its last step (against storing every step, measured 5 % of the step at 4000 discs, 8 % at 64000 and
     17 % at 256000, where the pair arrays are streamed from memory: README).
@@ -390,12 +396,14 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
     k_endu = np.uint64(k_end)
     base = np.uint64(c0)
     energy = ENERGY and track and update
+    scatter = SCATTER or own_hi >= 0
+    own_hiu = np.uint64(max(own_hi, 0))
     for cu in range(np.uint64(0), np.uint64(n)):
         c = np.uint64(cu)
         k = base + c
         fxc = fx[c]
         fyc = fy[c]
-        if store or not SCATTER:
+        if store or not SCATTER and (own_hi < 0 or pneed[k] != 0):
             kx = k + k
             fpair_[kx] = fxc
             fpair_[kx + one] = fyc
@@ -419,7 +427,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
                     e_vt += evt[c]
         if bad < 0 and (inc[k] != 0) & (ov[c] > overlap_frac * rmin[c]):  # &: no branch on inc
             bad = np.int64(k)
-        if SCATTER:
+        if scatter:
             if PREFETCH:
                 kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
                 if kd < k_endu:
@@ -433,10 +441,13 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
             ix, jx = i + i, j + j
             F_[ix] -= fxc
             F_[ix + one] -= fyc
-            F_[jx] += fxc
-            F_[jx + one] += fyc
             if FRICTION:
                 tcc = tc[c]
                 tq[i] += tcc
-                tq[j] += tcc
+            # a parallel build's thread writes only its own discs (j >= own_hi: another thread's, which gathers it)
+            if SCATTER or j < own_hiu:
+                F_[jx] += fxc
+                F_[jx + one] += fyc
+                if FRICTION:
+                    tq[j] += tcc
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

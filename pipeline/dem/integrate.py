@@ -17,9 +17,11 @@ evaluation), v^{n+1/2}, w^{n+1/2} (fluctuation velocity and spin, half step ahea
    v^{n+3/2} = v^{n+1/2} + (F + F_local) / m dt, same for spins with I = m r^2 / 2.
 Steps 4-5 (forces_kick): serial builds scatter each pair's force as it is computed and kick a chunk of
 particles as soon as the pairs of its block are done (a pair (i, j) has i <= j, so no later pair touches
-the chunk). Parallel builds compute all pairs first; then each block, in parallel, gathers its discs' pairs
-from earlier blocks and walks its own pairs as the serial build does, writing only its own discs (no
-races), and kicks. Both add every particle's forces in the same order, so results are bit-identical.
+the chunk). Parallel builds do the same on each thread's contiguous range of blocks, scattering into its own
+discs only and kicking those whose pairs are all its own; the few discs that a pair of an earlier thread
+reaches (deferred: ~1 % at 64000 discs on two threads) are gathered from the stored pair forces in key order
+and kicked once every thread is done (_forces_kick_owned). Both add every particle's forces in the same
+order, so results are bit-identical.
 
 Fluctuation equations of motion m dv/dt = F (the small term -m L v of the SLLOD form is neglected,
 as in YADE's periodic cell), ds/dt = H^-1 v, so the total velocity is v + L x.
@@ -42,7 +44,7 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
-                      ERR_OVERLAP, FRICTION, N_PART, OK, SWITCHES, _set_blocks)
+                      ERR_OVERLAP, FRICTION, N_PART, OK, SCATTER, SWITCHES, _set_blocks)
 from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
                          rebuild_excluded, shift_pairs)
 
@@ -268,26 +270,59 @@ def _kick_failure(p0, p1, v_, w, r, jump_rate):
     return OK, np.int64(-1)
 
 
-def _forces_kick_blocks(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
-                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                        jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
-    """Steps 4-5 in a parallel build: pair_forces over all pairs, then, in parallel over blocks of DISC_BLOCK
-    discs, each block's net forces (_block_forces) and its kick. Scratch: see _run_block. Returns (code, index)."""
-    bad = pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair,
-                           tcp, delta, fn, inc, cdamp, law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt,
-                           overlap_frac, has_friction, True, track, F, tq, M, energy, store)
-    if bad >= 0:
-        return ERR_OVERLAP, bad
-    n_blocks = cdl.shape[0]
+def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
+                       inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
+                       jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, owned):
+    """Steps 4-5 in a parallel build. Thread t owns the discs lo <= p < hi of its blocks (contact._set_blocks)
+    and walks its blocks as the serial build does: each block's pairs, scattered into its own discs, then the
+    kick of the block's discs whose pairs are all its own. Its other discs (deferred: a pair with a first disc
+    below lo reaches them) wait until every thread is done; then the chunks holding them (mixed chunks), shared
+    out among all threads, gather those discs' pairs in key order from the stored pair forces (_gather_discs)
+    and kick them. Every disc's forces are added in key order from 0.0, and every chunk's local-damping energy
+    in particle order (a mixed chunk's terms wait in eterm until its last disc is kicked), so results are
+    bit-identical to the serial build's. Race-free: a thread reads the velocities of discs j >= lo only, and
+    kicks a disc during its pass only when no other thread's pair reads that disc.
+    owned: the partition's arrays (dstart, dlist, pneed, eterm, mixed; _owned_discs). Returns (code, index)."""
+    dstart, dlist, pneed, eterm, mixed = owned
+    n = s.shape[0]
+    n_blocks = part.shape[0]
     sets = scr.shape[0]
-    # thread t takes the blocks whose pairs it has just computed (contact._set_blocks), so their forces are still
-    # in its cache
+    alpha = law[L_ALPHA]
     for t in prange(sets):
         c0, c1 = _set_blocks(t, sets, n_blocks)
+        lo, hi = c0 * DISC_BLOCK, min(n, c1 * DISC_BLOCK)
+        _zero_range(lo, hi, F, tq)
         for c in range(c0, c1):
-            p0, p1 = _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, False)
-            cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, law[L_ALPHA], dt,
-                                                    has_friction, track, jump_frac, True)
+            k0, k1 = _block_pairs(pi, npair, c)
+            sums = _pair_range(
+                k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
+                law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
+                F, tq, scr[t], store, hi, pneed)
+            first_bad[c] = _store_sums(sums, part, c)
+            p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
+            if dstart[c + 1] == dstart[c]:  # no deferred disc: the whole chunk is done
+                cdl[c], ccode[c], cidx[c] = _kick_range(p0, p1, F, tq, v, w, inv_m, inv_I, r, alpha, dt,
+                                                        has_friction, track, jump_frac, True)
+            else:  # a mixed chunk: its own discs now, the rest after the gather
+                own_bad = _kick_some(p0, p1, dlist[dstart[c]:dstart[c + 1]], False, F, tq, v, w, inv_m, inv_I, r,
+                                     alpha, dt, has_friction, track, jump_frac, eterm)
+                ccode[c] = 1 if own_bad else 0  # provisional, settled after the gather
+    if sets > 1:
+        # the mixed chunks (all in later sets) shared out among all threads: each is finished by one of them
+        n_mixed = 0
+        for c in range(n_blocks):
+            if dstart[c + 1] > dstart[c]:
+                mixed[n_mixed] = c
+                n_mixed += 1
+        for q in prange(n_mixed):
+            c = mixed[q]
+            cdl[c], ccode[c], cidx[c] = _finish_chunk(
+                c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK), dlist[dstart[c]:dstart[c + 1]], ccode[c] != 0,
+                csr_start, csr_ent, fpair, tcp, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track,
+                jump_frac, eterm)
+    bad_pair = _combine_blocks(part, first_bad, track, M, energy)
+    if bad_pair >= 0:
+        return ERR_OVERLAP, bad_pair
     for c in range(n_blocks):
         if ccode[c] != OK:
             return ccode[c], cidx[c]
@@ -297,6 +332,127 @@ def _forces_kick_blocks(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, s
             dl += cdl[c]
         energy[E_LOCAL] += dl
     return OK, -1
+
+
+def _owned_discs(npair, pi, csr_start, csr_ent, sets, owned):
+    """The partition of a parallel build's discs among its sets (threads) for _forces_kick_owned, from the list:
+    disc p of set t is deferred iff some pair of p has a first disc below lo_t, the set's first disc (that pair
+    is another set's); p's CSR row is in key order, so its first pair has the smallest first disc.
+    dlist[dstart[c]:dstart[c + 1]] = the deferred discs of chunk c (dstart: (n_blocks + 1,)), in order;
+    pneed[k] = 1 for the pairs of deferred discs (whose forces their gather reads), else 0; eterm and mixed are
+    scratch."""
+    dstart, dlist, pneed, eterm, mixed = owned
+    n = dlist.shape[0]
+    n_blocks = dstart.shape[0] - 1
+    pneed[:npair] = 0
+    m = 0
+    for t in range(sets):
+        c0, c1 = _set_blocks(t, sets, n_blocks)
+        lo = c0 * DISC_BLOCK
+        for c in range(c0, c1):
+            dstart[c] = m
+            for p in range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)):
+                e0 = csr_start[p]
+                if csr_start[p + 1] > e0 and pi[csr_ent[e0] >> 1] < lo:
+                    dlist[m] = p
+                    m += 1
+                    for e in range(csr_start[p], csr_start[p + 1]):
+                        pneed[csr_ent[e] >> 1] = 1
+    dstart[n_blocks] = m
+
+
+def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, tq, v, w, inv_m, inv_I, r,
+                  alpha, dt, has_friction, track, jump_frac, eterm):
+    """The rest of mixed chunk p0 <= p < p1 once every pair is done: its deferred discs gathered (_gather_discs)
+    and kicked, then the chunk's local-damping energy; own_bad: one of its other discs failed. Returns
+    (energy, code, particle) as _kick_range does."""
+    _gather_discs(deferred, csr_start, csr_ent, fpair, tcp, F, tq)
+    bad = _kick_some(p0, p1, deferred, True, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac,
+                     eterm) or own_bad
+    dl = _damping_energy(p0, p1, eterm, alpha, track)
+    if bad:
+        code, where = _kick_failure(p0, p1, v.reshape(-1), w, r, jump_frac / dt)
+        return dl, code, where
+    return dl, OK, np.int64(-1)
+
+
+def _zero_range(p0, p1, F, tq):
+    """F, tq = 0 for discs p0 <= p < p1 (tq only exists with friction)."""
+    for p in range(p0, p1):
+        F[p, 0] = 0.0
+        F[p, 1] = 0.0
+        if FRICTION:
+            tq[p] = 0.0
+
+
+def _gather_discs(discs, csr_start, csr_ent, fpair, tcp, F, tq):
+    """F, tq of each disc p in discs = the sum of its pairs' outputs in key order from 0.0 (-f where it is i, +f
+    where it is j; n x f either way: the serial scatter's order and signs); torques before the -r factor. CSR
+    entry e = 2 k + role (role 1: the disc is j of pair k)."""
+    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
+    for q in range(discs.shape[0]):
+        p = discs[q]
+        fx = 0.0
+        fy = 0.0
+        t = 0.0
+        for e in range(csr_start[p], csr_start[p + 1]):
+            ent = csr_ent[e]
+            k = ent >> 1
+            if ent & 1:
+                fx += fpair_[k + k]
+                fy += fpair_[k + k + 1]
+            else:
+                fx -= fpair_[k + k]
+                fy -= fpair_[k + k + 1]
+            if FRICTION:
+                t += tcp[k]
+        F_[p + p] = fx
+        F_[p + p + 1] = fy
+        if FRICTION:
+            tq[p] = t
+
+
+def _kick_some(p0, p1, deferred, listed, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac,
+               eterm):
+    """The kicks (_kick_range's, tq holding the sums of n x f) of the discs in deferred (ascending) if listed,
+    else of the discs p0 <= p < p1 not in it; their local-damping energy terms go to eterm[p] (x, y, spin;
+    summed by _damping_energy once the chunk is done). Returns True if one fails _kick_fails (the caller
+    searches the whole chunk). One loop calling _kick_particle as _kick_range does (a helper per disc with its
+    arrays measured 25 ns per disc)."""
+    F_, v_ = F.reshape(-1), v.reshape(-1)
+    jump_rate = jump_frac / dt
+    damp = DAMPING and alpha > 0.0
+    spin = FRICTION and has_friction
+    n_def = deferred.shape[0]
+    m = 0
+    bad = False
+    for q in range(n_def if listed else p1 - p0):
+        if listed:
+            p = deferred[q]
+        else:
+            p = p0 + q
+            if m < n_def and deferred[m] == p:
+                m += 1
+                continue
+        pu = np.uint64(p)
+        ex, ey, es = _kick_particle(pu, F_, tq, v_, w, inv_m, inv_I, r, alpha, dt, damp, spin, True)
+        if ENERGY and damp and track:
+            eterm[p, 0] = ex
+            eterm[p, 1] = ey
+            eterm[p, 2] = es
+        bad |= _kick_fails(pu, v_, w, r, jump_rate) != OK
+    return bad
+
+
+def _damping_energy(p0, p1, eterm, alpha, track):
+    """The local-damping energy of chunk p0 <= p < p1 from its terms eterm, added as _kick_range adds them."""
+    dl = 0.0
+    if ENERGY and DAMPING and alpha > 0.0 and track:
+        for p in range(p0, p1):
+            dl -= eterm[p, 0]
+            dl -= eterm[p, 1]
+            dl -= eterm[p, 2]
+    return dl
 
 
 def _assemble(npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
@@ -374,10 +530,11 @@ def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
 
 def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store):
+                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, owned):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
-    kick. Same arithmetic and order as _forces_kick_blocks, and the same error precedence (any bad overlap
-    first, then the first kick error in particle order). Returns (code, index)."""
+    kick. Same arithmetic and order as _forces_kick_owned, and the same error precedence (any bad overlap
+    first, then the first kick error in particle order); owned is not read. Returns (code,
+    index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
     _zero_forces(F, tq)
@@ -389,7 +546,7 @@ def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, 
         sums = _pair_range(
             k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
             law[L_KN], law[L_KT], law[L_MU], law[L_BN], law[L_BT], dt, overlap_frac, has_friction, True, track,
-            F, tq, scr[0], store)
+            F, tq, scr[0], store, n, inc)
         first_bad[c] = _store_sums(sums, part, c)
         p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
         if code == OK:
@@ -438,6 +595,13 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     cdl = np.empty(n_blocks)
     ccode = np.empty(n_blocks, np.int64)
     cidx = np.empty(n_blocks, np.int64)
+    # a parallel build's partition of the discs among its threads (_forces_kick_owned), set after every rebuild
+    n_own = 0 if SCATTER else s.shape[0]
+    owned = (np.empty(n_blocks + 1 if n_own else 0, np.int64), np.empty(n_own, np.int64),
+             np.empty(pi.shape[0] if n_own else 0, np.uint8), np.empty((n_own if ENERGY and DAMPING else 0, 3)),
+             np.empty(n_blocks if n_own else 0, np.int64))
+    if not SCATTER:
+        owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], owned)
     out[0] = OK
     out[2] = -1
     for step in range(n_steps):
@@ -469,11 +633,13 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 out[3] += 1
                 bound_reset(bound, Hm, 0.0)  # s_ref = s now
                 pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
+                if not SCATTER:
+                    owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], owned)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
                               has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
-                              store)
+                              store, owned)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -182,7 +182,7 @@ def _prune_once() -> int:
 
 def build(features: Features, *, cache: bool = True) -> Kernels:
     """A new build for ``features``; cache=False keeps it off numba's disk cache (so it can be inspected)."""
-    # serial builds scatter forces in the pair loop; parallel ones scatter per block after it (no races)
+    # serial builds scatter forces in the pair loop; parallel ones too, each thread into its own discs only
     flags = {"FRICTION": features.friction, "DAMPING": features.damping, "ENERGY": features.energy,
              "SCATTER": not features.parallel, "PREFETCH": features.prefetch, "SWITCHES": features.switches}
     tag = f"{features.tag}_{_ENGINE_HASH}"
@@ -214,10 +214,14 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
     g_integrate["_block_forces"] = jit(integrate._block_forces, g_integrate)
     assemble = jit(integrate._assemble, g_integrate, True)
-    g_integrate.update(pair_forces_into=pair_forces_into, pair_damping=pair_damping,
-                       drift=jit(integrate._drift, g_integrate, True),
+    g_integrate.update(pair_damping=pair_damping, drift=jit(integrate._drift, g_integrate, True),
                        max_displacement2_chunks=jit(integrate._max_displacement2, g_integrate, True))
-    fk = integrate._forces_kick_blocks if features.parallel else integrate._forces_kick_scatter
+    for name in ("_zero_range", "_gather_discs", "_kick_some", "_damping_energy", "_finish_chunk"):
+        g_integrate[name] = jit(getattr(integrate, name), g_integrate)
+    # without parallel=True: with it numba 0.68 returned a stale count in dstart[-1] from the serial loop after
+    # the array expression (tests/dem/test_threads.py fails); the function runs at rebuilds only
+    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)
+    fk = integrate._forces_kick_owned if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)
     return Kernels(features, run_block, pair_forces, assemble, pair_damping)

@@ -1,7 +1,10 @@
 """Thread-count independence: the parallel kernels use fixed chunks and fixed-order sums, and both builds add
-each disc's forces in key order (the serial build scatters them in its pair pass; the parallel build
-gathers a disc's pairs from earlier blocks, then walks its own block's pairs the same way), so 1 and 2
-numba threads give bit-identical states (scene large enough for several disc blocks)."""
+each disc's forces in key order (the serial build scatters them in its pair pass; in the parallel build each
+thread scatters its own pairs into its own discs, and gathers in key order the discs that other threads' pairs
+reach), so 1, 2 or more numba threads give bit-identical states (scenes large enough for several disc
+blocks)."""
+import contextlib
+
 import numba
 import numpy as np
 import pytest
@@ -9,7 +12,8 @@ import pytest
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, Simulation
 from pipeline.dem import simulation
-from pipeline.dem.contact import DISC_BLOCK
+from pipeline.dem import integrate
+from pipeline.dem.contact import DISC_BLOCK, _set_blocks
 from pipeline.dem.kernels import Features, step_kernels
 
 from .helpers import KN, KT, RHO, THICK, assert_same_state, random_gas
@@ -56,8 +60,8 @@ def _scene(name):
 
 @pytest.mark.parametrize("name", ["several blocks", "self images", "no pairs"])
 def test_serial_scatter_equals_parallel_blocks(name):
-    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build computes
-    all pairs, then per block gathers the pairs of earlier blocks and walks its own. Run directly (no second
+    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build does the
+    same per thread (one set of blocks here, whatever the threads: nothing deferred). Run directly (no second
     thread needed), they give bit-identical states."""
     pos, r, H, skin = _scene(name)
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
@@ -82,5 +86,81 @@ def test_serial_scatter_equals_parallel_blocks(name):
     st_s, st_p = serial.state(), parallel.state()
     for key in st_s:
         np.testing.assert_array_equal(st_s[key], st_p[key], err_msg=key)
+    np.testing.assert_array_equal(serial._F, parallel._F)
+    np.testing.assert_array_equal(serial._tq, parallel._tq)
+
+
+def _shuffled_scene(seed=5):
+    """4096 jittered hex discs (4 blocks) numbered at random: pairs join any two blocks, so a disc can be reached
+    from several earlier threads' blocks and most chunks hold discs that wait for the gather."""
+    pos, r, H = hex_scene(64, n_rows=64, seed=seed)
+    order = np.random.default_rng(seed).permutation(len(r))
+    return pos[order], r[order], H
+
+
+def _partition_by_brute_force(nl, n, sets):
+    """(deferred discs, needed pairs) of integrate._owned_discs, from the pair list alone: a disc of set t is
+    deferred iff a pair reaching it has its first disc below the set's first disc."""
+    m = nl.n_pairs
+    pi, pj = nl.i[:m].astype(np.int64), nl.j[:m].astype(np.int64)
+    n_blocks = -(-n // DISC_BLOCK)
+    lo_of_disc = np.empty(n, np.int64)
+    for t in range(sets):
+        c0, c1 = _set_blocks(t, sets, n_blocks)
+        lo_of_disc[c0 * DISC_BLOCK:min(n, c1 * DISC_BLOCK)] = c0 * DISC_BLOCK
+    deferred = np.zeros(n, bool)
+    np.logical_or.at(deferred, pj, pi < lo_of_disc[pj])  # (a pair's first disc i lies in its own set)
+    return np.flatnonzero(deferred), deferred[pi] | deferred[pj], lo_of_disc, pi, pj
+
+
+class TestOwnedDiscs:
+    """integrate._owned_discs: which discs of each thread wait for the gather, and which pair forces it reads."""
+
+    @pytest.mark.parametrize("sets", [1, 2, 3, 4])
+    def test_partition_matches_brute_force(self, sets):
+        pos, r, H = _shuffled_scene()
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
+                         dt=1e-7, skin=5e-5)
+        nl, n = sim._nl, len(r)
+        n_blocks = -(-n // DISC_BLOCK)
+        owned = (np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8), np.empty((n, 3)),
+                 np.empty(n_blocks, np.int64))
+        integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, owned)  # the source, run as Python
+        dstart, dlist, pneed = owned[:3]
+        want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, sets)
+        np.testing.assert_array_equal(dlist[:dstart[-1]], want)
+        np.testing.assert_array_equal(pneed[:nl.n_pairs], need)
+        for c in range(n_blocks):  # each chunk's slice holds its own deferred discs
+            got = dlist[dstart[c]:dstart[c + 1]]
+            assert np.all(got // DISC_BLOCK == c)
+        assert (len(want) == 0) == (sets == 1)
+        # the race-freedom property: every pair of a disc that is not deferred is computed by that disc's own set
+        ok = np.ones(n, bool)
+        ok[want] = False
+        for a in (pi, pj):
+            sel = ok[a]
+            assert np.all(pi[sel] >= lo_of_disc[a[sel]])
+
+
+@pytest.mark.parametrize("sets", [2, 3, 4])
+def test_more_sets_than_threads_bit_identical(monkeypatch, sets):
+    """A parallel build run with 2, 3 or 4 sets of blocks (as many threads would use, whatever numba has) on the
+    shuffled scene, where discs wait for pairs of several earlier sets, equals the serial build bit for bit."""
+    pos, r, H = _shuffled_scene()
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
+    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
+                          servo_gain=1e-2, max_strain_rate=50.0)
+    monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
+    sims = []
+    for used in (1, sets):
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
+                         velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
+        sim._threads_used = lambda used=used: used
+        sim.run(500, control, record_every=250)
+        assert sim.features().parallel == (used > 1)
+        sims.append(sim)
+    serial, parallel = sims
+    assert parallel._pair_scratch.shape[0] == sets
+    assert_same_state(serial, parallel)
     np.testing.assert_array_equal(serial._F, parallel._F)
     np.testing.assert_array_equal(serial._tq, parallel._tq)
