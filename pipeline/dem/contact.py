@@ -110,9 +110,8 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
                       tcp, delta, fn, inc, cdamp, kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update,
                       track, F, tq, M, energy, store):
     """_pair_forces with its scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
-    ceil(N / DISC_BLOCK) (the step loop allocates them once per block of steps, not per step), scr from
-    pair_scratch (the Simulation keeps one). store=False leaves out the per-pair outputs that nothing reads
-    before the block's last step (_add_pairs says which)."""
+    ceil(N / DISC_BLOCK), scr from pair_scratch. store=False would leave out the per-pair outputs that nothing
+    reads before a block's last step (_add_pairs says which); _pair_forces stores them all."""
     if SCATTER:
         _zero_forces(F, tq)
     # set t runs a contiguous range of blocks (one set per thread, as in integrate._forces_kick_owned); a serial
@@ -125,7 +124,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
             sums = _pair_range(
                 k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, -1,
-                inc)  # own_hi = -1: every pair stored, the last argument (pneed) not read
+                inc)  # own_hi = -1: no scatter; the last argument (pneed) is read only without store
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)
@@ -384,8 +383,8 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
     j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
     Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
     for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
-    without, only what a parallel build's force gather reads (fpair, tcp of the pairs with pneed[k] != 0; all
-    pairs with own_hi = -1), and nothing in a serial build:
+    without, only what a parallel build's force gather reads (fpair, tcp of the pairs with pneed[k] != 0), and
+    nothing in a serial build:
     they are read only after a block of steps (records, state, snapshots), so the step loop stores them on
     its last step (against storing every step, measured 5 % of the step at 4000 discs, 8 % at 64000 and
     17 % at 256000, where the pair arrays are streamed from memory: README).
@@ -403,7 +402,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
         k = base + c
         fxc = fx[c]
         fyc = fy[c]
-        if store or not SCATTER and (own_hi < 0 or pneed[k] != 0):
+        if store or not SCATTER and pneed[k] != 0:
             kx = k + k
             fpair_[kx] = fxc
             fpair_[kx + one] = fyc

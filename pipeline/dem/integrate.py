@@ -272,7 +272,8 @@ def _kick_failure(p0, p1, v_, w, r, jump_rate):
 
 def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                       jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, owned):
+                       jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, dstart, dlist, pneed, mixed,
+                       eterm):
     """Steps 4-5 in a parallel build. Thread t owns the discs lo <= p < hi of its blocks (contact._set_blocks)
     and walks its blocks as the serial build does: each block's pairs, scattered into its own discs, then the
     kick of the block's discs whose pairs are all its own. Its other discs (deferred: a pair with a first disc
@@ -282,8 +283,9 @@ def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, sp
     in particle order (a mixed chunk's terms wait in eterm until its last disc is kicked), so results are
     bit-identical to the serial build's. Race-free: a thread reads the velocities of discs j >= lo only, and
     kicks a disc during its pass only when no other thread's pair reads that disc.
-    owned: the partition's arrays (dstart, dlist, pneed, eterm, mixed; _owned_discs). Returns (code, index)."""
-    dstart, dlist, pneed, eterm, mixed = owned
+    dstart, dlist, pneed: the partition (_owned_discs); mixed (n_blocks,) int64, eterm (N, 3): scratch. The
+    arrays come as separate arguments: numba 0.68 with parallel=True dropped the last store into an array
+    unpacked from a tuple argument. Returns (code, index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
     sets = scr.shape[0]
@@ -334,14 +336,12 @@ def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, sp
     return OK, -1
 
 
-def _owned_discs(npair, pi, csr_start, csr_ent, sets, owned):
+def _owned_discs(npair, pi, csr_start, csr_ent, sets, dstart, dlist, pneed):
     """The partition of a parallel build's discs among its sets (threads) for _forces_kick_owned, from the list:
     disc p of set t is deferred iff some pair of p has a first disc below lo_t, the set's first disc (that pair
     is another set's); p's CSR row is in key order, so its first pair has the smallest first disc.
     dlist[dstart[c]:dstart[c + 1]] = the deferred discs of chunk c (dstart: (n_blocks + 1,)), in order;
-    pneed[k] = 1 for the pairs of deferred discs (whose forces their gather reads), else 0; eterm and mixed are
-    scratch."""
-    dstart, dlist, pneed, eterm, mixed = owned
+    pneed[k] = 1 for the pairs of deferred discs (whose forces their gather reads), else 0."""
     n = dlist.shape[0]
     n_blocks = dstart.shape[0] - 1
     pneed[:npair] = 0
@@ -530,10 +530,11 @@ def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
 
 def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
-                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, owned):
+                         jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, dstart, dlist, pneed,
+                         mixed, eterm):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
     kick. Same arithmetic and order as _forces_kick_owned, and the same error precedence (any bad overlap
-    first, then the first kick error in particle order); owned is not read. Returns (code,
+    first, then the first kick error in particle order); dstart .. eterm are not read. Returns (code,
     index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
@@ -597,11 +598,13 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     cidx = np.empty(n_blocks, np.int64)
     # a parallel build's partition of the discs among its threads (_forces_kick_owned), set after every rebuild
     n_own = 0 if SCATTER else s.shape[0]
-    owned = (np.empty(n_blocks + 1 if n_own else 0, np.int64), np.empty(n_own, np.int64),
-             np.empty(pi.shape[0] if n_own else 0, np.uint8), np.empty((n_own if ENERGY and DAMPING else 0, 3)),
-             np.empty(n_blocks if n_own else 0, np.int64))
+    dstart = np.empty(n_blocks + 1 if n_own else 0, np.int64)
+    dlist = np.empty(n_own, np.int64)
+    pneed = np.empty(pi.shape[0] if n_own else 0, np.uint8)
+    mixed = np.empty(n_blocks if n_own else 0, np.int64)
+    eterm = np.empty((n_own if ENERGY and DAMPING else 0, 3))
     if not SCATTER:
-        owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], owned)
+        owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], dstart, dlist, pneed)
     out[0] = OK
     out[2] = -1
     for step in range(n_steps):
@@ -634,12 +637,12 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 bound_reset(bound, Hm, 0.0)  # s_ref = s now
                 pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
                 if not SCATTER:
-                    owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], owned)
+                    owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], dstart, dlist, pneed)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
                               has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
-                              store, owned)
+                              store, dstart, dlist, pneed, mixed, eterm)
         if code != OK:
             out[0] = code
             out[2] = p

@@ -35,9 +35,9 @@ slower at 4000, where everything is in L2 and a prefetch is only one more instru
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's
 workqueue on a busy machine). Both do the same arithmetic in the same order (fixed blocks, block sums
 combined in block order; a serial build scatters each pair's force into its discs as it goes, a parallel
-one computes all pairs first, then per block gathers its discs' pairs from earlier blocks and walks its own
-pairs the same way, so every disc's forces are added in the same key order), so results are bit-identical
-for any thread count.
+one does the same per thread into that thread's discs, and sums in key order, from the stored pair forces,
+the few discs that another thread's pairs reach: integrate._forces_kick_owned), so every disc's forces are
+added in the same key order and results are bit-identical for any thread count.
 """
 from __future__ import annotations
 
@@ -218,9 +218,7 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
                        max_displacement2_chunks=jit(integrate._max_displacement2, g_integrate, True))
     for name in ("_zero_range", "_gather_discs", "_kick_some", "_damping_energy", "_finish_chunk"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
-    # without parallel=True: with it numba 0.68 returned a stale count in dstart[-1] from the serial loop after
-    # the array expression (tests/dem/test_threads.py fails); the function runs at rebuilds only
-    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)
+    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)  # serial: it runs at rebuilds only
     fk = integrate._forces_kick_owned if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)

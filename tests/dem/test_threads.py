@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.bench.scene import hex_scene
-from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation
 from pipeline.dem import simulation
 from pipeline.dem import integrate
 from pipeline.dem.contact import DISC_BLOCK, _set_blocks
@@ -59,10 +59,10 @@ def _scene(name):
 
 
 @pytest.mark.parametrize("name", ["several blocks", "self images", "no pairs"])
-def test_serial_scatter_equals_parallel_blocks(name):
-    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build does the
-    same per thread (one set of blocks here, whatever the threads: nothing deferred). Run directly (no second
-    thread needed), they give bit-identical states."""
+def test_serial_scatter_equals_parallel_one_set(name):
+    """The serial build scatters each pair's force as it goes and kicks per block; the parallel build's kernels,
+    run with one set of blocks (nothing deferred; test_more_sets_than_threads_bit_identical runs more), do the
+    same and give bit-identical states."""
     pos, r, H, skin = _scene(name)
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
     control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
@@ -80,7 +80,7 @@ def test_serial_scatter_equals_parallel_blocks(name):
         assert np.any(serial._nl.i[:serial._nl.n_pairs] == serial._nl.j[:serial._nl.n_pairs])
     if name == "no pairs":
         assert serial._nl.n_pairs == 0
-    if name == "several blocks":  # pairs reaching into a later block: the parallel build's cross gather
+    if name == "several blocks":  # pairs reaching into a later block
         nl = serial._nl
         assert np.any(nl.i[:nl.n_pairs] // DISC_BLOCK != nl.j[:nl.n_pairs] // DISC_BLOCK)
     st_s, st_p = serial.state(), parallel.state()
@@ -113,8 +113,34 @@ def _partition_by_brute_force(nl, n, sets):
     return np.flatnonzero(deferred), deferred[pi] | deferred[pj], lo_of_disc, pi, pj
 
 
+def _owned_by_python(sim, sets):
+    nl, n = sim._nl, sim.n_particles
+    n_blocks = -(-n // DISC_BLOCK)
+    dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
+    integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
+    return dstart, dlist[:dstart[-1]], pneed[:nl.n_pairs]
+
+
 class TestOwnedDiscs:
     """integrate._owned_discs: which discs of each thread wait for the gather, and which pair forces it reads."""
+
+    @pytest.mark.parametrize("sets", [2, 4])
+    def test_compiled_equals_python(self, sets):
+        """The build's compiled _owned_discs (as the step loop calls it) writes what its source computes, the
+        last entry of dstart included."""
+        pos, r, H = _shuffled_scene()
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
+                         dt=1e-7, skin=5e-5)
+        nl, n = sim._nl, len(r)
+        n_blocks = -(-n // DISC_BLOCK)
+        compiled = step_kernels(Features(parallel=True)).run_block.py_func.__globals__["owned_discs"]
+        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
+        compiled(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
+        want = _owned_by_python(sim, sets)
+        np.testing.assert_array_equal(dstart, want[0])
+        np.testing.assert_array_equal(dlist[:dstart[-1]], want[1])
+        np.testing.assert_array_equal(pneed[:nl.n_pairs], want[2])
+        assert dstart[-1] > 0
 
     @pytest.mark.parametrize("sets", [1, 2, 3, 4])
     def test_partition_matches_brute_force(self, sets):
@@ -123,10 +149,8 @@ class TestOwnedDiscs:
                          dt=1e-7, skin=5e-5)
         nl, n = sim._nl, len(r)
         n_blocks = -(-n // DISC_BLOCK)
-        owned = (np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8), np.empty((n, 3)),
-                 np.empty(n_blocks, np.int64))
-        integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, owned)  # the source, run as Python
-        dstart, dlist, pneed = owned[:3]
+        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
+        integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)  # Python
         want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, sets)
         np.testing.assert_array_equal(dlist[:dstart[-1]], want)
         np.testing.assert_array_equal(pneed[:nl.n_pairs], need)
@@ -164,3 +188,30 @@ def test_more_sets_than_threads_bit_identical(monkeypatch, sets):
     assert_same_state(serial, parallel)
     np.testing.assert_array_equal(serial._F, parallel._F)
     np.testing.assert_array_equal(serial._tq, parallel._tq)
+
+
+@pytest.mark.parametrize("sets", [2, 3, 4])
+@pytest.mark.parametrize("where", ["deferred", "own disc of a mixed chunk", "both"])
+def test_kick_failure_in_a_mixed_chunk_reported_as_serial(monkeypatch, sets, where):
+    """A disc that would jump (a huge spin) in a chunk holding deferred discs stops the run with the serial
+    build's step, cause and particle (the first failing disc of the chunk), whichever of its discs fails."""
+    pos, r, H = _shuffled_scene()
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, local_damping=0.05)
+    control = CellControl(mode=("strain", "strain"), strain_rate=(0.0, 0.0))
+    monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
+    probe = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=5e-5)
+    dstart, dlist, _ = _owned_by_python(probe, sets)
+    c = next(c for c in range(len(dstart) - 1) if dstart[c + 1] > dstart[c])  # the first mixed chunk
+    deferred = dlist[dstart[c]:dstart[c + 1]]
+    own = np.setdiff1d(np.arange(c * DISC_BLOCK, min(len(r), (c + 1) * DISC_BLOCK)), deferred)
+    spun = {"deferred": [deferred[-1]], "own disc of a mixed chunk": [own[-1]], "both": [deferred[-1], own[-1]]}
+    errors = []
+    for used in (1, sets):
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=5e-5)
+        sim._threads_used = lambda used=used: used
+        sim._w[spun[where]] = 1e9  # rad/s: the rim moves metres in a step
+        with pytest.raises(InstabilityError) as err:
+            sim.run(5, control, record_every=5)
+        errors.append((err.value.step, err.value.cause, err.value.particle))
+    assert errors[0] == errors[1]
+    assert errors[0][1] == "jump" and errors[0][2] == min(spun[where])
