@@ -149,11 +149,10 @@ class TestOwnedDiscs:
                          dt=1e-7, skin=5e-5)
         nl, n = sim._nl, len(r)
         n_blocks = -(-n // DISC_BLOCK)
-        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
-        integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)  # Python
+        dstart, dlist, pneed = _owned_by_python(sim, sets)
         want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, sets)
-        np.testing.assert_array_equal(dlist[:dstart[-1]], want)
-        np.testing.assert_array_equal(pneed[:nl.n_pairs], need)
+        np.testing.assert_array_equal(dlist, want)
+        np.testing.assert_array_equal(pneed, need)
         for c in range(n_blocks):  # each chunk's slice holds its own deferred discs
             got = dlist[dstart[c]:dstart[c + 1]]
             assert np.all(got // DISC_BLOCK == c)
