@@ -47,7 +47,7 @@ OK, ERR_OVERLAP, ERR_NONFINITE, ERR_JUMP, ERR_OVERFLOW = 0, 1, 2, 3, 4
 FRICTION = True  # tangential springs, tangential forces, torques
 DAMPING = True   # normal and tangential dashpots
 ENERGY = True    # energy counters
-SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as _assemble)
+SCATTER = False  # serial builds: add each pair's force to F, tq as it is computed (same order as _gather_discs)
 PREFETCH = False  # large scenes: fetch the data of pairs ahead into the caches (memory.py; changes no result)
 SWITCHES = True  # False: the step loop takes has_friction = FRICTION and track = ENERGY (integrate._run_block)
 
@@ -113,7 +113,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
     ceil(N / DISC_BLOCK), scr from pair_scratch. store=False would leave out the per-pair outputs that nothing
     reads before a block's last step (_add_pairs says which); _pair_forces stores them all."""
     if SCATTER:
-        _zero_forces(F, tq)
+        _zero_forces(0, F.shape[0], F, tq)
     # set t runs a contiguous range of blocks (one set per thread, as in integrate._forces_kick_owned); a serial
     # build runs them all in order, with one
     sets = 1 if SCATTER else scr.shape[0]
@@ -144,9 +144,9 @@ def _finalise_torques(p0, p1, r, tq):
             tq[p] = -r[p] * tq[p]
 
 
-def _zero_forces(F, tq):
-    """F, tq = 0 before a scatter (tq only exists with friction)."""
-    for p in range(F.shape[0]):
+def _zero_forces(p0, p1, F, tq):
+    """F, tq = 0 for discs p0 <= p < p1, before a scatter (tq only exists with friction)."""
+    for p in range(p0, p1):
         F[p, 0] = 0.0
         F[p, 1] = 0.0
         if FRICTION:
@@ -434,7 +434,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
                     prefetch(F_, jd + jd)
                     if FRICTION:
                         prefetch(tq, jd)
-            # i before j, pairs in key order: integrate._block_forces's order
+            # i before j, pairs in key order: the order of every disc's CSR row (integrate._gather_discs)
             i = np.uint64(pi[k])
             j = np.uint64(pj[k])
             ix, jx = i + i, j + j

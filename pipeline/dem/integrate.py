@@ -293,7 +293,7 @@ def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, sp
     for t in prange(sets):
         c0, c1 = _set_blocks(t, sets, n_blocks)
         lo, hi = c0 * DISC_BLOCK, min(n, c1 * DISC_BLOCK)
-        _zero_range(lo, hi, F, tq)
+        _zero_forces(lo, hi, F, tq)
         for c in range(c0, c1):
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
@@ -366,7 +366,7 @@ def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, 
     """The rest of mixed chunk p0 <= p < p1 once every pair is done: its deferred discs gathered (_gather_discs)
     and kicked, then the chunk's local-damping energy; own_bad: one of its other discs failed. Returns
     (energy, code, particle) as _kick_range does."""
-    _gather_discs(deferred, csr_start, csr_ent, fpair, tcp, F, tq)
+    _gather_discs(p0, p1, deferred, True, csr_start, csr_ent, fpair, tcp, F, tq)
     bad = _kick_some(p0, p1, deferred, True, F, tq, v, w, inv_m, inv_I, r, alpha, dt, has_friction, track, jump_frac,
                      eterm) or own_bad
     dl = _damping_energy(p0, p1, eterm, alpha, track)
@@ -376,22 +376,14 @@ def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, 
     return dl, OK, np.int64(-1)
 
 
-def _zero_range(p0, p1, F, tq):
-    """F, tq = 0 for discs p0 <= p < p1 (tq only exists with friction)."""
-    for p in range(p0, p1):
-        F[p, 0] = 0.0
-        F[p, 1] = 0.0
-        if FRICTION:
-            tq[p] = 0.0
-
-
-def _gather_discs(discs, csr_start, csr_ent, fpair, tcp, F, tq):
-    """F, tq of each disc p in discs = the sum of its pairs' outputs in key order from 0.0 (-f where it is i, +f
-    where it is j; n x f either way: the serial scatter's order and signs); torques before the -r factor. CSR
-    entry e = 2 k + role (role 1: the disc is j of pair k)."""
+def _gather_discs(p0, p1, discs, listed, csr_start, csr_ent, fpair, tcp, F, tq):
+    """F, tq of each disc p in discs if listed, else of the discs p0 <= p < p1 = the sum of its pairs' outputs in
+    key order from 0.0 (-f where it is i, +f where it is j; n x f either way: the serial scatter's order and
+    signs, so the same bits); torques before the -r factor. CSR entry e = 2 k + role (role 1: the disc is j of
+    pair k)."""
     fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
-    for q in range(discs.shape[0]):
-        p = discs[q]
+    for q in range(discs.shape[0] if listed else p1 - p0):
+        p = discs[q] if listed else p0 + q
         fx = 0.0
         fy = 0.0
         t = 0.0
@@ -455,77 +447,15 @@ def _damping_energy(p0, p1, eterm, alpha, track):
     return dl
 
 
-def _assemble(npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq):
+def _assemble(csr_start, csr_ent, fpair, tcp, r, F, tq):
     """Net contact force F (N, 2) N and torque tq (N,) N m of every disc from the pair outputs fpair, tcp
-    (contact.pair_forces), in parallel over blocks of DISC_BLOCK discs (_block_forces)."""
-    for c in prange((F.shape[0] + DISC_BLOCK - 1) // DISC_BLOCK):
-        _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, True)
-
-
-def _block_forces(c, npair, pi, pj, csr_start, csr_ent, fpair, tcp, r, F, tq, finalise):
-    """F, tq of the discs p0 <= p < p1 of block c, added in the serial scatter's order; returns (p0, p1).
-    finalise: tq = -r tq, the torques (else tq holds the sums of n x f, for the kick to finalise).
-    A disc's pairs come in key order: first those whose first disc lies in an earlier block (a prefix of its
-    CSR row: _cross_gather), then those of its own block, whose pairs are walked in key order as the serial
-    build walks them (_block_scatter, skipping the discs of later blocks: they gather those pairs
-    themselves). The block writes only its own discs, so blocks can run in parallel, and every disc's sum is
-    bit-identical to the serial build's."""
-    p0, p1 = c * DISC_BLOCK, min(F.shape[0], (c + 1) * DISC_BLOCK)
-    _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq)
-    k0, k1 = _block_pairs(pi, npair, c)
-    _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq)
-    if finalise:
+    (contact.pair_forces): each disc's pairs gathered in key order (_gather_discs: the same bits as the serial
+    build's scatter), in parallel over blocks of DISC_BLOCK discs."""
+    n = F.shape[0]
+    for c in prange((n + DISC_BLOCK - 1) // DISC_BLOCK):
+        p0, p1 = c * DISC_BLOCK, min(n, (c + 1) * DISC_BLOCK)
+        _gather_discs(p0, p1, csr_ent[:0], False, csr_start, csr_ent, fpair, tcp, F, tq)
         _finalise_torques(p0, p1, r, tq)
-    return p0, p1
-
-
-
-def _cross_gather(p0, p1, pi, csr_start, csr_ent, fpair, tcp, F, tq):
-    """F, tq of discs p0 <= p < p1 = the sum, in key order, of their pairs whose first disc is below p0 (there
-    the disc is j, so the force is +f); torques before the -r factor. CSR entry e = 2 k + role (role 1: the
-    disc is j of pair k), rows in key order (neighbours.rebuild)."""
-    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
-    one = np.uint64(1)
-    for pu in range(np.uint64(p0), np.uint64(p1)):
-        p = np.uint64(pu)
-        fx = 0.0
-        fy = 0.0
-        t = 0.0
-        for eu in range(np.uint64(csr_start[p]), np.uint64(csr_start[p + one])):
-            k = np.uint64(csr_ent[np.uint64(eu)] >> 1)
-            if pi[k] >= p0:
-                break  # the rest of the row: pairs of this block, in key order
-            fx += fpair_[k + k]
-            fy += fpair_[k + k + one]
-            if FRICTION:
-                t += tcp[k]
-        F_[p + p] = fx
-        F_[p + p + one] = fy
-        if FRICTION:
-            tq[p] = t
-
-
-def _block_scatter(k0, k1, p1, pi, pj, fpair, tcp, F, tq):
-    """Add the forces of pairs k0 <= k < k1 (first discs in one block, below p1) to their discs, i before j, in
-    key order (the serial build's scatter), skipping discs j >= p1 of later blocks."""
-    fpair_, F_ = fpair.reshape(-1), F.reshape(-1)
-    one = np.uint64(1)
-    for ku in range(np.uint64(k0), np.uint64(k1)):
-        k = np.uint64(ku)
-        i = np.uint64(pi[k])
-        j = pj[k]
-        fx = fpair_[k + k]
-        fy = fpair_[k + k + one]
-        F_[i + i] -= fx
-        F_[i + i + one] -= fy
-        if FRICTION:
-            tq[i] += tcp[k]
-        if j < p1:
-            ju = np.uint64(j)
-            F_[ju + ju] += fx
-            F_[ju + ju + one] += fy
-            if FRICTION:
-                tq[ju] += tcp[k]
 
 
 def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
@@ -538,7 +468,7 @@ def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, 
     index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
-    _zero_forces(F, tq)
+    _zero_forces(0, n, F, tq)
     dl = 0.0
     code = OK
     where = -1

@@ -210,13 +210,11 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     g_integrate["_drift_range"] = jit(integrate._drift_range, g_integrate)
     g_integrate["_wrap_range"] = jit(integrate._wrap_range, g_integrate)
-    g_integrate["_cross_gather"] = jit(integrate._cross_gather, g_integrate)
-    g_integrate["_block_scatter"] = jit(integrate._block_scatter, g_integrate)
-    g_integrate["_block_forces"] = jit(integrate._block_forces, g_integrate)
+    g_integrate["_gather_discs"] = jit(integrate._gather_discs, g_integrate)
     assemble = jit(integrate._assemble, g_integrate, True)
     g_integrate.update(pair_damping=pair_damping, drift=jit(integrate._drift, g_integrate, True),
                        max_displacement2_chunks=jit(integrate._max_displacement2, g_integrate, True))
-    for name in ("_zero_range", "_gather_discs", "_kick_some", "_damping_energy", "_finish_chunk"):
+    for name in ("_kick_some", "_damping_energy", "_finish_chunk"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)  # serial: it runs at rebuilds only
     fk = integrate._forces_kick_owned if features.parallel else integrate._forces_kick_scatter

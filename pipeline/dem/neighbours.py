@@ -16,8 +16,8 @@ Pairs are kept sorted by the key (i, j, S) at each rebuild (equivalently (i, j, 
 constant per (i, j)), so the order in which contact forces are summed is independent of when the list was
 rebuilt. A CSR table ``csr_start``/``csr_ent`` lists, per particle, its pairs in key order
 (entry e = 2 k + role, role 1 when the particle is j): a parallel build's step sums from it the pairs of
-the discs that another thread's pairs reach (integrate._owned_discs), integrate._assemble sums each disc's
-pairs from earlier disc blocks from it (a prefix of the row), and measure.contact_stats reads it.
+the discs that another thread's pairs reach (integrate._owned_discs), integrate._assemble sums every disc's
+pairs from it (a one-off evaluation in a parallel build), and measure.contact_stats reads it.
 
 Rebuild criterion (decided every step in the step loop, see :func:`needs_rebuild`; the step loop measures
 the displacements only where the speed bound of :func:`bound_advance` cannot settle it): a pair outside

@@ -252,8 +252,7 @@ class Simulation:
                       la[0], la[1], la[2], la[3], la[4], self.dt, np.inf, la[2] > 0, False, False, self._F, self._tq, M,
                       self._energy)
         if k.features.parallel:  # a serial build's pair_forces has already scattered F and tq (same values)
-            k.assemble(nl.meta[0], nl.i, nl.j, nl.csr_start, nl.csr_ent, self._fpair, self._tcp, self._r, self._F,
-                       self._tq)
+            k.assemble(nl.csr_start, nl.csr_ent, self._fpair, self._tcp, self._r, self._F, self._tq)
         return M
 
     def features(self):

@@ -146,7 +146,7 @@ def test_contact_power_matches_particle_power():
                 inc=np.zeros(cap, np.uint8), cdamp=np.zeros(cap), M=np.zeros((2, 2)), energy=np.zeros(N_ENERGY))
     _eval(s, v, w, r, H, nl, work, law, 1e-6)
     F, tq = np.zeros((n, 2)), np.zeros(n)
-    GENERAL.assemble(nl.meta[0], nl.i, nl.j, nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
+    GENERAL.assemble(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     p_part = np.sum(F * v) + np.sum(tq * w)
     p_cont = 0.0
     for c in np.nonzero(work["inc"][:k])[0]:
@@ -267,7 +267,7 @@ def test_pair_forces_match_an_independent_numpy_law(parallel):
                         law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, True, True, True,
                         F, tq, work["M"], work["energy"])
     if parallel:  # a parallel build's pair_forces leaves F, tq to assemble
-        k.assemble(npair, nl.i, nl.j, nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
+        k.assemble(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     assert bad == -1
     fscale = KN * np.abs(ov).max()
     np.testing.assert_array_equal(work["inc"][:npair], ref["inc"])
