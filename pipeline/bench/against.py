@@ -57,6 +57,24 @@ def engine_at(rev: str):
     return importlib.import_module(name)
 
 
+def alternate(sims: dict, control, steps: int, repeats: int, clock) -> dict:
+    """``repeats`` rounds; in each, every Simulation of ``sims`` (label -> Simulation), in order, runs ``steps``
+    steps in one call, timed by ``clock`` (s). Returns label -> [ms per step of each round]."""
+    runs = {label: [] for label in sims}
+    for _ in range(repeats):
+        for label, sim in sims.items():
+            t0 = clock()
+            sim.run(steps, control, record_every=steps)
+            runs[label].append((clock() - t0) / steps * 1e3)
+    return runs
+
+
+def same_state(a, b) -> bool:
+    """True if the two Simulations' states hold the same arrays, bit for bit."""
+    sa, sb = a.state(), b.state()
+    return set(sa) == set(sb) and all(np.array_equal(sa[k], sb[k]) for k in sa)
+
+
 def bench_against(args, log=lambda m: None) -> dict:
     import numba
 
@@ -74,14 +92,8 @@ def bench_against(args, log=lambda m: None) -> dict:
         sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
         sims[label] = sim
     clock = time.thread_time if int(args.threads) == 1 else time.perf_counter
-    runs = {label: [] for label in sims}
-    for _ in range(int(args.repeats)):
-        for label, sim in sims.items():
-            t0 = clock()
-            sim.run(args.steps, control, record_every=args.steps)
-            runs[label].append((clock() - t0) / args.steps * 1e3)
-    a, b = (sims[k].state() for k in ("this", "against"))
-    identical = set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    runs = alternate(sims, control, int(args.steps), int(args.repeats), clock)
+    identical = same_state(sims["this"], sims["against"])
     this, against = np.array(runs["this"]), np.array(runs["against"])
     return dict(particles=sims["this"].n_particles, steps=int(args.steps), repeats=int(args.repeats),
                 threads=int(args.threads), scene=how, against=args.against,

@@ -62,6 +62,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--against", metavar="REV", default=None,
                         help="time this engine against the engine of git revision REV in one process, alternating, "
                              "and compare their final states (against.py)")
+    parser.add_argument("--speedup", action="store_true",
+                        help="time --threads T (2 or more) against one thread in one process, alternating, and "
+                             "compare their final states (speedup.py)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="best of this many timed runs of --steps steps (3): ours continues the same run, "
                              "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
@@ -295,13 +298,14 @@ def main(args) -> int:
         print(f"bench: --repeats must be at least 1 (got {args.repeats})", file=sys.stderr)
         return 1
     modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
-                             ("--against", bool(args.against))) if on]
+                             ("--against", bool(args.against)), ("--speedup", args.speedup)) if on]
     if len(modes) > 1:
         print(f"bench: {' and '.join(modes)} are separate measurements; run them one at a time", file=sys.stderr)
         return 2
-    if args.against and args.vs_lammps:
-        print("bench: --against cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
-        return 2
+    for mode, on in (("--against", bool(args.against)), ("--speedup", args.speedup)):
+        if on and args.vs_lammps:
+            print(f"bench: {mode} cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
+            return 2
     if args.sizes is not None and not args.scaling:
         print("bench: --sizes is for --scaling (a single run takes --particles)", file=sys.stderr)
         return 2
@@ -313,6 +317,8 @@ def main(args) -> int:
         from pipeline.bench.features import bench_features as measure, print_table as report
     elif args.against:
         from pipeline.bench.against import bench_against as measure, print_against as report
+    elif args.speedup:
+        from pipeline.bench.speedup import bench_speedup as measure, print_speedup as report
     else:
         measure, report = bench, _print_result
     try:

@@ -1,10 +1,11 @@
 """Regenerate the benchmark table of RESULTS.md: ``python -m pipeline.bench.table [N ...]``.
 
-Each row runs three fresh processes back to back (so peak memory is per run): ours at 1 thread together
-with LAMMPS (``--vs-lammps``, one process, same scene), then ours at 2 threads. Each time is the best of
-bench's default three runs (``--repeats``; ours and LAMMPS alternate). Timings on a shared machine are
-noisy: compare the ratios within a row. Also times the engine's compilation from a cold
-numba cache (NUMBA_CACHE_DIR = an empty temporary folder).
+Each row runs two fresh processes back to back (so peak memory is per run): ours at 1 thread together
+with LAMMPS (``--vs-lammps``, one process, same scene; the best of bench's default three runs, ours and
+LAMMPS alternating), then, where the scene is large enough for two threads, ``--speedup --threads 2`` (1
+and 2 threads alternating in one process, SPEEDUP_REPEATS rounds; its final states compared bit for bit).
+Timings on a shared machine are noisy: compare the ratios within a row, each measured in one process.
+Also times the engine's compilation from a cold numba cache (NUMBA_CACHE_DIR = an empty temporary folder).
 """
 from __future__ import annotations
 
@@ -15,8 +16,11 @@ import sys
 import tempfile
 import time
 
+from pipeline.dem.simulation import _MIN_PARTICLES_PER_THREAD as MIN_PARTICLES_PER_THREAD
+
 SIZES = (1000, 4000, 16000, 64000, 256000)
 LAMMPS_MAX = 256000
+SPEEDUP_REPEATS = 5
 
 
 def steps_for(n: int) -> int:
@@ -24,12 +28,11 @@ def steps_for(n: int) -> int:
     return int(max(200, min(2000, 1.6e7 / n)))
 
 
-def bench(n: int, threads: int, lammps: bool) -> dict:
+def bench(n: int, *options: str) -> dict:
+    """One ``python -m pipeline bench --json`` process on n discs with ``options``; its JSON object."""
     cmd = [sys.executable, "-c", "import sys, argparse, pipeline.bench as b; p = argparse.ArgumentParser(); "
            "b.add_arguments(p); sys.exit(b.main(p.parse_args(sys.argv[1:])))",
-           "--particles", str(n), "--steps", str(steps_for(n)), "--threads", str(threads), "--json"]
-    if lammps:
-        cmd.append("--vs-lammps")
+           "--particles", str(n), "--steps", str(steps_for(n)), "--json", *options]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -49,20 +52,23 @@ def compile_time() -> float:
 
 def main(sizes=SIZES) -> int:
     rows = []
-    print("| N | steps | ours 1 thread ms/step | ours 2 threads ms/step | 2-thread speed-up | LAMMPS 1 proc ms/step "
+    print("| N | steps | ours 1 thread ms/step | ours 2 threads ms/step | 2-thread speed-up (one process) | LAMMPS 1 proc ms/step "
           "| ours/LAMMPS | ns per particle-step (1 thr) | pairs | rebuilds | peak RSS MiB (1 thr) | engine arrays MiB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in sizes:
-        a = bench(n, 1, n <= LAMMPS_MAX)
-        b = bench(n, 2, False)
+        a = bench(n, *(["--vs-lammps"] if n <= LAMMPS_MAX else []))
+        b = None
+        if n // MIN_PARTICLES_PER_THREAD >= 2:  # smaller scenes run serially whatever --threads says
+            b = bench(n, "--speedup", "--threads", "2", "--repeats", str(SPEEDUP_REPEATS))
         rows.append((a, b))
         lm = a.get("lammps_ms_per_step")
         lms = "" if lm is None else f"{lm:.3f}"
         ratio = "" if lm is None else f"{a['ratio']:.2f}"
-        print(f"| {n} | {a['steps']} | {a['ms_per_step']:.3f} | {b['ms_per_step']:.3f} | "
-              f"{a['ms_per_step'] / b['ms_per_step']:.2f} | {lms} | {ratio} | {a['ms_per_step'] * 1e6 / n:.0f} | {a['pairs']} | "
-              f"{a['neighbour_rebuilds']} | {a['peak_rss_bytes'] / 2**20:.0f} | {a['engine_bytes'] / 2**20:.1f} |",
-              flush=True)
+        two = "(serial) | " if b is None else (f"{b['ms_per_step']:.3f} | {b['speedup']:.2f} (median "
+                                                f"{b['speedup_median']:.2f}{'' if b['identical_state'] else ', NOT bit-identical'})")
+        print(f"| {n} | {a['steps']} | {a['ms_per_step']:.3f} | {two} | {lms} | {ratio} | "
+              f"{a['ms_per_step'] * 1e6 / n:.0f} | {a['pairs']} | {a['neighbour_rebuilds']} | "
+              f"{a['peak_rss_bytes'] / 2**20:.0f} | {a['engine_bytes'] / 2**20:.1f} |", flush=True)
     print(f"\ncold-cache compile + first 10 steps: {compile_time():.1f} s")
     print(json.dumps(rows), file=sys.stderr)
     return 0

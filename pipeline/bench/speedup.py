@@ -1,0 +1,70 @@
+"""``python -m pipeline bench --speedup --threads T``: T threads against one, in one process, alternating.
+
+Two fresh processes on a shared machine see different loads on the other core, and that moved the same
+engine's two-thread speed-up by 0.3 within half an hour (RESULTS.md run O), more than any engine change does.
+So both thread counts run in one process: two Simulations of the bench scene (one with ``threads = 1``, one
+with ``threads = T``) alternate segments of ``--steps`` steps, ``--repeats`` times, and each segment is timed
+by the wall clock (the only clock that credits the second thread; the serial segment is timed by the same
+clock, so time the process spends descheduled counts against both alike). The speed-up of a round is its
+serial time over its T-thread time; printed are the best over the best (the issue's figure) and the median of
+the per-round ratios. Both Simulations run the same steps, so their final states are compared bit for bit:
+the thread-count determinism claim, checked on the benchmark's own scene.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from .against import alternate, same_state
+from .run import bench_config, bench_simulation, build_scene, loading_control
+
+
+def bench_speedup(args, log=lambda m: None) -> dict:
+    import numba
+
+    from pipeline.dem import Simulation
+    from pipeline.dem.simulation import _MIN_PARTICLES_PER_THREAD as MIN_PARTICLES_PER_THREAD
+
+    threads = int(args.threads)
+    if threads < 2:
+        raise ValueError(f"--speedup compares --threads T against one thread: give --threads 2 or more "
+                         f"(got {threads})")
+    if threads > numba.config.NUMBA_NUM_THREADS:
+        raise ValueError(f"--threads {threads}: numba has only {numba.config.NUMBA_NUM_THREADS} threads here "
+                         f"(NUMBA_NUM_THREADS); give at most that")
+    cfg = bench_config(args)
+    numba.set_num_threads(threads)
+    sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
+    n = len(sc["radii"])
+    if n // MIN_PARTICLES_PER_THREAD < 2:  # the engine would run the "parallel" Simulation on one thread
+        raise ValueError(f"--speedup: {n} discs are too few to run on more than one thread (the engine gives each "
+                         f"thread at least {MIN_PARTICLES_PER_THREAD} discs); give --particles 16000 or more")
+    control = loading_control(cfg)
+    sims = {}
+    for label, t in (("serial", 1), ("parallel", threads)):
+        sim = bench_simulation(Simulation, cfg, sc, argparse.Namespace(**{**vars(args), "threads": t}))
+        log(f"[bench] warm-up ({label}, {t} thread(s))")
+        sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
+        sims[label] = sim
+    used = sims["parallel"]._threads_used()
+    runs = alternate(sims, control, int(args.steps), int(args.repeats), time.perf_counter)
+    identical = same_state(sims["serial"], sims["parallel"])
+    serial, parallel = np.array(runs["serial"]), np.array(runs["parallel"])
+    return dict(particles=sims["serial"].n_particles, steps=int(args.steps), repeats=int(args.repeats),
+                threads=used, scene=how, clock="wall clock",
+                serial_ms_per_step=float(serial.min()), ms_per_step=float(parallel.min()),
+                serial_ms_per_step_runs=serial.tolist(), ms_per_step_runs=parallel.tolist(),
+                speedup=float(serial.min() / parallel.min()),
+                speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical))
+
+
+def print_speedup(res: dict) -> None:
+    print(f"scene: {res['particles']} discs ({res['scene']}); {res['repeats']} alternating runs of "
+          f"{res['steps']} steps each, {res['clock']}")
+    for label, key in (("1 thread", "serial_ms_per_step"), (f"{res['threads']} threads", "ms_per_step")):
+        print(f"{label:>10}: best {res[key]:.4f} ms/step, median {np.median(res[key + '_runs']):.4f}")
+    print(f"speed-up: {res['speedup']:.3f} best over best, {res['speedup_median']:.3f} median of the per-round "
+          f"ratios")
+    print("final states bit-identical: " + ("yes" if res["identical_state"] else "NO"))

@@ -1,0 +1,67 @@
+"""``bench --speedup`` (pipeline.bench.speedup): both thread counts run the same steps in one process, and
+what it refuses before any work."""
+import argparse
+
+import numba
+import numpy as np
+import pytest
+
+from pipeline.bench import add_arguments, run, speedup
+from pipeline.bench.scene import hex_scene
+
+
+def _args(*extra):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(list(extra))
+
+
+def _hex(n_side):
+    """A bench-scene dict of a hex packing (no contacts given: the engine finds them)."""
+    pos, r, H = hex_scene(n_side, n_rows=n_side, seed=5, overlap=0.005)
+    return dict(positions=pos, radii=r, cell=H, velocities=np.zeros_like(pos), spins=np.zeros(len(r)),
+                contacts=None)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeypatch):
+    monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (_hex(92), "hex"))
+    res = speedup.bench_speedup(_args("--speedup", "--threads", "2", "--steps", "4", "--warmup", "2",
+                                      "--repeats", "3"))
+    assert res["particles"] == 92 * 92 and res["threads"] == 2
+    assert len(res["serial_ms_per_step_runs"]) == len(res["ms_per_step_runs"]) == 3
+    assert res["serial_ms_per_step"] == min(res["serial_ms_per_step_runs"])
+    assert res["speedup"] == pytest.approx(res["serial_ms_per_step"] / res["ms_per_step"])
+    ratios = np.array(res["serial_ms_per_step_runs"]) / np.array(res["ms_per_step_runs"])
+    assert res["speedup_median"] == pytest.approx(np.median(ratios))
+    assert res["identical_state"] is True  # 1 and 2 threads, 14 steps each, bit for bit
+
+
+def test_too_few_discs_for_two_threads_is_refused_before_the_run(monkeypatch):
+    monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (_hex(40), "hex"))
+    monkeypatch.setattr(speedup, "bench_simulation", lambda *a: pytest.fail("built a Simulation"))
+    with pytest.raises(ValueError, match="1600 discs are too few .* give --particles 16000"):
+        speedup.bench_speedup(_args("--speedup", "--threads", "2"))
+
+
+@pytest.mark.parametrize("extra, code, message", [
+    (["--threads", "1"], 1, "give --threads 2 or more"),
+    (["--threads", "2", "--vs-lammps"], 2, "--speedup cannot be combined with --vs-lammps"),
+    (["--threads", "2", "--scaling"], 2, "--scaling and --speedup are separate measurements"),
+])
+def test_refused_before_any_work(capsys, monkeypatch, extra, code, message):
+    monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
+    assert run.main(_args("--speedup", *extra)) == code
+    assert message in capsys.readouterr().err
+
+
+def test_same_state_tells_one_step_apart():
+    from pipeline.bench.against import same_state
+    from pipeline.dem import CellControl, ContactLaw, Simulation
+    pos, r, H = hex_scene(8, n_rows=8, seed=1)
+    law = ContactLaw(kn=2.5e8, kt=6.25e7, friction=0.5, normal_damping=0.1)
+    a, b = (Simulation(pos, r, H, density=2000.0, thickness=1.0, law=law, dt=1e-6) for _ in range(2))
+    assert same_state(a, b)
+    ctrl = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 1.0), target_stress=(1e5, 0.0))
+    b.run(1, ctrl, record_every=1)
+    assert not same_state(a, b)
