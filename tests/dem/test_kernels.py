@@ -2,6 +2,7 @@
 both can run, and the specialised build really lacks the code of the features it leaves out."""
 import platform
 import re
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -189,6 +190,18 @@ def _pair_kernel_text(asm):
     return "\n".join(bodies)
 
 
+@lru_cache(maxsize=None)
+def _pair_forces_code(features):
+    """Machine code of a fresh build's pair_forces (_pair_kernel_text), compiled on a 36-disc scene with the full
+    law; kept per features, since several tests compare the same builds (each compile takes seconds)."""
+    pos, r, H = hex_scene(6, n_rows=6)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
+    k = build(features, cache=False)  # cached code cannot be inspected
+    sim.kernels = lambda: k
+    sim._static_forces_now()  # compiles k.pair_forces on the scene's arguments
+    return _pair_kernel_text(k.pair_forces.inspect_asm())
+
+
 class TestCodeIsLeftOut:
     """The left-out features have no code: their outputs are never written, and the machine code is smaller."""
 
@@ -216,28 +229,15 @@ class TestCodeIsLeftOut:
     # the native code of the contact law (_PAIR_KERNEL) is smaller without each feature
     @pytest.mark.parametrize("off,most", [("friction", 0.95), ("damping", 1.0), ("energy", 1.0)])
     def test_smaller_machine_code(self, off, most):
-        pos, r, H = hex_scene(6, n_rows=6)
-        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
-        sizes = {}
-        for f in (Features(), Features(**{off: False})):
-            k = build(f, cache=False)  # cached code cannot be inspected
-            sim.kernels = lambda: k
-            sim._static_forces_now()  # compiles k.pair_forces on the scene's arguments
-            sizes[f.tag] = len(_pair_kernel_text(k.pair_forces.inspect_asm()).splitlines())
+        sizes = {f.tag: len(_pair_forces_code(f).splitlines()) for f in (Features(), Features(**{off: False}))}
         general, spec = sizes.values()
         assert spec < most * general, sizes
 
 
     @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
     def test_only_the_prefetching_build_has_prefetches(self):
-        pos, r, H = hex_scene(6, n_rows=6)
-        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=FULL, dt=1e-6)
-        counts = {}
-        for prefetch in (False, True):
-            k = build(Features(prefetch=prefetch), cache=False)
-            sim.kernels = lambda: k
-            sim._static_forces_now()
-            counts[prefetch] = _pair_kernel_text(k.pair_forces.inspect_asm()).count("prefetch")
+        counts = {prefetch: _pair_forces_code(Features(prefetch=prefetch)).count("prefetch")
+                  for prefetch in (False, True)}
         # 9 prefetches in the source (contact._gather_pairs and _add_pairs, full law, serial build); the
         # compiler may copy some
         assert counts[False] == 0 and counts[True] >= 9, counts
