@@ -6,13 +6,14 @@ So both thread counts run in one process: two Simulations of the bench scene (on
 with ``threads = T``) alternate segments of ``--steps`` steps, ``--repeats`` times, and each segment is timed
 by the wall clock (the only clock that credits the second thread; the serial segment is timed by the same
 clock, so time the process spends descheduled counts against both alike). The speed-up of a round is its
-serial time over its T-thread time; printed are the best over the best (the issue's figure) and the median of
-the per-round ratios. Both Simulations run the same steps, so their final states are compared bit for bit:
+serial time over its T-thread time; printed are the best over the best (bench's convention: the run least
+disturbed by the machine) and the median of the per-round ratios. Both Simulations run the same steps, so their final states are compared bit for bit:
 the thread-count determinism claim, checked on the benchmark's own scene.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -31,16 +32,16 @@ def bench_speedup(args, log=lambda m: None) -> dict:
     if threads < 2:
         raise ValueError(f"--speedup compares --threads T against one thread: give --threads 2 or more "
                          f"(got {threads})")
+    n = int(args.particles)  # build_scene makes exactly this many discs
+    if n < threads * MIN_PARTICLES_PER_THREAD:  # else the engine runs the T-thread Simulation on fewer threads
+        smallest = 4000 * math.ceil(math.sqrt(threads * MIN_PARTICLES_PER_THREAD / 4000)) ** 2
+        raise ValueError(f"--speedup --threads {threads}: {n} discs are too few (the engine gives each thread at "
+                         f"least {MIN_PARTICLES_PER_THREAD} discs); give --particles {smallest} or more")
     if threads > numba.config.NUMBA_NUM_THREADS:
         raise ValueError(f"--threads {threads}: numba has only {numba.config.NUMBA_NUM_THREADS} threads here "
                          f"(NUMBA_NUM_THREADS); give at most that")
     cfg = bench_config(args)
-    numba.set_num_threads(threads)
-    sc, how = build_scene(cfg, int(args.particles), args.packing, sort=not args.no_sort, log=log)
-    n = len(sc["radii"])
-    if n // MIN_PARTICLES_PER_THREAD < 2:  # the engine would run the "parallel" Simulation on one thread
-        raise ValueError(f"--speedup: {n} discs are too few to run on more than one thread (the engine gives each "
-                         f"thread at least {MIN_PARTICLES_PER_THREAD} discs); give --particles 16000 or more")
+    sc, how = build_scene(cfg, n, args.packing, sort=not args.no_sort, log=log)
     control = loading_control(cfg)
     sims = {}
     for label, t in (("serial", 1), ("parallel", threads)):
@@ -53,7 +54,8 @@ def bench_speedup(args, log=lambda m: None) -> dict:
     identical = same_state(sims["serial"], sims["parallel"])
     serial, parallel = np.array(runs["serial"]), np.array(runs["parallel"])
     return dict(particles=sims["serial"].n_particles, steps=int(args.steps), repeats=int(args.repeats),
-                threads=used, scene=how, clock="wall clock",
+                threads=used, serial_threads=sims["serial"]._threads_used(), build=sims["parallel"].features().tag,
+                serial_build=sims["serial"].features().tag, scene=how, clock="wall clock",
                 serial_ms_per_step=float(serial.min()), ms_per_step=float(parallel.min()),
                 serial_ms_per_step_runs=serial.tolist(), ms_per_step_runs=parallel.tolist(),
                 speedup=float(serial.min() / parallel.min()),

@@ -4,7 +4,8 @@ Each row runs two fresh processes back to back (so peak memory is per run): ours
 with LAMMPS (``--vs-lammps``, one process, same scene; the best of bench's default three runs, ours and
 LAMMPS alternating), then, where the scene is large enough for two threads, ``--speedup --threads 2`` (1
 and 2 threads alternating in one process, SPEEDUP_REPEATS rounds; its final states compared bit for bit).
-Timings on a shared machine are noisy: compare the ratios within a row, each measured in one process.
+The speed-up divides the two times of the --speedup process (printed beside each other), not the first
+column. Timings on a shared machine are noisy: compare the ratios within a row, each measured in one process.
 Also times the engine's compilation from a cold numba cache (NUMBA_CACHE_DIR = an empty temporary folder).
 """
 from __future__ import annotations
@@ -15,6 +16,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+import numba
 
 from pipeline.dem.simulation import _MIN_PARTICLES_PER_THREAD as MIN_PARTICLES_PER_THREAD
 
@@ -52,20 +55,23 @@ def compile_time() -> float:
 
 def main(sizes=SIZES) -> int:
     rows = []
-    print("| N | steps | ours 1 thread ms/step | ours 2 threads ms/step | 2-thread speed-up (one process) | LAMMPS 1 proc ms/step "
+    print("| N | steps | ours 1 thread ms/step | ours 2 threads ms/step (1 thread in that process) | 2-thread speed-up | LAMMPS 1 proc ms/step "
           "| ours/LAMMPS | ns per particle-step (1 thr) | pairs | rebuilds | peak RSS MiB (1 thr) | engine arrays MiB |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for n in sizes:
         a = bench(n, *(["--vs-lammps"] if n <= LAMMPS_MAX else []))
         b = None
-        if n // MIN_PARTICLES_PER_THREAD >= 2:  # smaller scenes run serially whatever --threads says
+        # smaller scenes run serially whatever --threads says; a host with one numba thread has no second
+        if n >= 2 * MIN_PARTICLES_PER_THREAD and numba.config.NUMBA_NUM_THREADS >= 2:
             b = bench(n, "--speedup", "--threads", "2", "--repeats", str(SPEEDUP_REPEATS))
+            assert b["threads"] == 2, b
         rows.append((a, b))
         lm = a.get("lammps_ms_per_step")
         lms = "" if lm is None else f"{lm:.3f}"
         ratio = "" if lm is None else f"{a['ratio']:.2f}"
-        two = "(serial) | " if b is None else (f"{b['ms_per_step']:.3f} | {b['speedup']:.2f} (median "
-                                                f"{b['speedup_median']:.2f}{'' if b['identical_state'] else ', NOT bit-identical'})")
+        two = "(serial) | " if b is None else (
+            f"{b['ms_per_step']:.3f} ({b['serial_ms_per_step']:.3f}) | {b['speedup']:.2f} (median "
+            f"{b['speedup_median']:.2f}{'' if b['identical_state'] else ', NOT bit-identical'})")
         print(f"| {n} | {a['steps']} | {a['ms_per_step']:.3f} | {two} | {lms} | {ratio} | "
               f"{a['ms_per_step'] * 1e6 / n:.0f} | {a['pairs']} | {a['neighbour_rebuilds']} | "
               f"{a['peak_rss_bytes'] / 2**20:.0f} | {a['engine_bytes'] / 2**20:.1f} |", flush=True)

@@ -26,22 +26,32 @@ def _hex(n_side):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeypatch):
     monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (_hex(92), "hex"))
-    res = speedup.bench_speedup(_args("--speedup", "--threads", "2", "--steps", "4", "--warmup", "2",
-                                      "--repeats", "3"))
-    assert res["particles"] == 92 * 92 and res["threads"] == 2
+    res = speedup.bench_speedup(_args("--speedup", "--threads", "2", "--particles", str(92 * 92), "--steps", "4",
+                                      "--warmup", "2", "--repeats", "3"))
+    assert res["particles"] == 92 * 92
+    assert (res["serial_threads"], res["threads"]) == (1, 2)
+    assert "P0" in res["serial_build"] and "P1" in res["build"]  # the serial build against the parallel one
     assert len(res["serial_ms_per_step_runs"]) == len(res["ms_per_step_runs"]) == 3
     assert res["serial_ms_per_step"] == min(res["serial_ms_per_step_runs"])
+    assert res["ms_per_step"] == min(res["ms_per_step_runs"])
     assert res["speedup"] == pytest.approx(res["serial_ms_per_step"] / res["ms_per_step"])
     ratios = np.array(res["serial_ms_per_step_runs"]) / np.array(res["ms_per_step_runs"])
     assert res["speedup_median"] == pytest.approx(np.median(ratios))
     assert res["identical_state"] is True  # 1 and 2 threads, 14 steps each, bit for bit
 
 
-def test_too_few_discs_for_two_threads_is_refused_before_the_run(monkeypatch):
-    monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (_hex(40), "hex"))
-    monkeypatch.setattr(speedup, "bench_simulation", lambda *a: pytest.fail("built a Simulation"))
-    with pytest.raises(ValueError, match="1600 discs are too few .* give --particles 16000"):
-        speedup.bench_speedup(_args("--speedup", "--threads", "2"))
+@pytest.mark.parametrize("threads, particles, smallest", [(2, 4000, 16000), (2, 8191, 16000), (4, 16000, 36000)])
+def test_too_few_discs_for_the_threads_is_refused_before_any_work(monkeypatch, threads, particles, smallest):
+    monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
+    with pytest.raises(ValueError, match=f"{particles} discs are too few .* give --particles {smallest} or more"):
+        speedup.bench_speedup(_args("--speedup", "--threads", str(threads), "--particles", str(particles)))
+
+
+def test_more_threads_than_numba_has_is_refused_before_any_work(monkeypatch):
+    monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
+    t = numba.config.NUMBA_NUM_THREADS + 1
+    with pytest.raises(ValueError, match=f"numba has only {t - 1} threads here"):
+        speedup.bench_speedup(_args("--speedup", "--threads", str(t), "--particles", str(t * 4096)))
 
 
 @pytest.mark.parametrize("extra, code, message", [

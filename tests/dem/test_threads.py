@@ -98,6 +98,40 @@ def _shuffled_scene(seed=5):
     return pos[order], r[order], H
 
 
+@pytest.mark.parametrize("name", ["several blocks", "self images", "numbered at random"])
+def test_assemble_equals_the_serial_scatter(name):
+    """A parallel build's one-off force evaluation (pair_forces, then assemble, which gathers every disc's CSR row
+    in key order) sets F and tq bit for bit as the serial build's scatter does, on stepped scenes whose pairs
+    join different blocks (springs and velocities nonzero)."""
+    if name == "numbered at random":
+        pos, r, H = _shuffled_scene()
+        skin = 5e-5
+    else:
+        pos, r, H, skin = _scene(name)
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=skin,
+                     velocities=np.random.default_rng(0).normal(0, 0.5, (len(r), 2)))
+    sim.run(300, CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
+                             servo_gain=1e-2, max_strain_rate=50.0), record_every=300)
+    nl = sim._nl
+    if name == "self images":  # a disc pressing on its own image (i == j: both of its CSR entries are its own)
+        assert np.any(nl.i[:nl.n_pairs] == nl.j[:nl.n_pairs]) and np.any(sim._inc[:nl.n_pairs] == 1)
+    else:
+        assert np.any(nl.spring[:nl.n_pairs] != 0.0)
+    outs = []
+    for parallel in (False, True):
+        k = step_kernels(Features(parallel=parallel))
+        sim.kernels = lambda k=k: k
+        sim._F[:] = np.nan  # every disc's force and torque must be written again by this build
+        sim._tq[:] = np.nan
+        M = sim._static_forces_now()
+        outs.append((M.copy(), sim._F.copy(), sim._tq.copy()))
+    assert k.features.parallel and np.isfinite(outs[1][1]).all()
+    assert np.any(outs[1][1] != 0.0) or name == "self images"  # there a self pair's -f and +f cancel
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+
+
 def _partition_by_brute_force(nl, n, sets):
     """(deferred discs, needed pairs) of integrate._owned_discs, from the pair list alone: a disc of set t is
     deferred iff a pair reaching it has its first disc below the set's first disc."""
