@@ -10,7 +10,9 @@ variant run by ``python -m pipeline sweep`` in the same clone. Exit 0 when all e
 every metric but the wall time is equal (bit for bit: the same engine inputs give the same floats), 1
 otherwise. dvc exp show reads the metrics from each experiment's commit, which is why
 results/paper/*.metrics.json are tracked by git (.gitignore) rather than ignored with the artefacts.
-Takes minutes: each queued experiment runs in its own temporary copy, so numba compiles there afresh.
+Takes minutes. Each queued experiment runs in its own temporary copy; they share the compiled engine through
+NUMBA_CACHE_DIR (pipeline/dem/cache.py files it by the sources' hash, not their path): the caller's if set (CI
+sets it, so the test suite's compiles are reused), else the clone's .numba_cache.
 """
 from __future__ import annotations
 
@@ -92,7 +94,8 @@ def main() -> int:
     run(["git", "clone", "-q", str(REPO), str(clone)], cwd=work)
     for key, value in (("user.name", "dvc-queue-check"), ("user.email", "dvc-queue-check@localhost")):
         run(["git", "config", key, value], cwd=clone)  # dvc exp run commits each experiment
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(clone / ".numba_cache"), PYTHONPATH=str(clone))
+    numba_cache = Path(os.environ.get("NUMBA_CACHE_DIR") or clone / ".numba_cache").resolve()
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(numba_cache), PYTHONPATH=str(clone))
     sys.path.insert(0, str(clone))
     from pipeline import sweep as sweep_mod
     sweep_file = clone / "configs" / "sweeps" / "smoke-friction.yaml"

@@ -3,10 +3,15 @@
 Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step.
 Modules: space (periodic cell), neighbours (Verlet cell list), contact (contact law kernel),
 integrate (step loop, cell control, energy bookkeeping), kernels (the step loop compiled for the
-features a scene uses: friction, damping, energy bookkeeping; serial or parallel), measure, stability.
+features a scene uses: friction, damping, energy bookkeeping; serial or parallel), measure, stability,
+cache (where numba keeps the compiled code: one folder per version of the sources, shared by every copy).
 Threads: Simulation.threads (default $DEM_THREADS or 1); results are bit-identical for any thread count.
 """
 import numba as _numba
+
+from . import cache as _cache
+
+_cache.install()  # before any module with numba functions is imported: they pick their cache folder then
 
 from .simulation import CellControl, ContactLaw, Simulation  # noqa: E402
 from .simulation import default_threads as _default_threads  # noqa: E402

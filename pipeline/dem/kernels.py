@@ -13,10 +13,10 @@ Three more compile-time flags are not features of the physics: SCATTER, set in s
 run time) runs any scene and lets the run-time arguments decide; it is what Simulation.specialise = False
 uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
-equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk under a name that
-carries the feature tag and a hash of the sources compiled into them (a change to any of those files gives
-new cache entries, so a stale inlined callee can never be loaded; the first build in a process deletes the
-entries of other versions, prune_stale_cache).
+equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk, in the folder of this
+version of the engine's numba sources (cache.py: a change to any of those files gives a new folder, so a stale
+inlined callee can never be loaded; the first build in a process deletes the folders of other versions), under
+a name that carries the feature tag and the same hash.
 
 Which build a scene gets (Features.of_scene): friction, damping and the energy counters are compiled out
 when the law or the run does not use them, and its run-time switches are frozen (``switches`` False,
@@ -41,24 +41,18 @@ added in the same key order and results are bit-identical for any thread count.
 """
 from __future__ import annotations
 
-import hashlib
-import os
-import pathlib
-import re
 import types
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numba
 from numba import njit
 
 from . import contact, integrate
+from .cache import SOURCES_HASH as _ENGINE_HASH, prune as _prune_cache
 
 #: scenes of at least this many discs get the prefetching build (contact.PREFETCH; the measurement behind the
 #: threshold: module docstring)
 PREFETCH_MIN_PARTICLES = 32768
-#: the sources compiled into a build (their hash names its cache entries)
-_SOURCES = ("contact.py", "integrate.py", "neighbours.py", "kernels.py", "memory.py")
 
 
 @dataclass(frozen=True)
@@ -119,65 +113,17 @@ class Kernels:
     pair_damping: object
 
 
-def _engine_hash() -> str:
-    h = hashlib.sha256()
-    for name in _SOURCES:
-        h.update(name.encode() + b"\0" + (pathlib.Path(__file__).parent / name).read_bytes())
-    return h.hexdigest()[:10]
-
-
-_ENGINE_HASH = _engine_hash()
-
-
 @lru_cache(maxsize=None)
 def step_kernels(features: Features) -> Kernels:
     """The build for ``features`` (compiled lazily by numba on first call, cached on disk); one per process.
-    The first call in a process also removes the cache entries of other versions of the sources."""
+    The first call in a process also removes the cache folders of other versions of the sources."""
     _prune_once()
     return build(features)
 
 
-# a build's cache entry: <module>.<function>__<feature tag>_<source hash>-<line>.py<version>.{nbi,<n>.nbc}
-# (tags before the prefetch flag had no M digit, before the switches flag no S digit)
-_ENTRY = re.compile(r"__F[01]D[01]E[01]P[01](?:M[01])?(?:S[01])?_([0-9a-f]{10})-\d+\.py\d+\.(?:nbi|\d+\.nbc)$")
-
-
-def cache_dirs() -> list[pathlib.Path]:
-    """Where numba keeps this engine's cache: the __pycache__ beside the sources, and, when NUMBA_CACHE_DIR is
-    set, numba's folder for them under it (numba names it after the source folder and a hash of its path)."""
-    here = os.path.abspath(contact.__file__)
-    dirs = [pathlib.Path(os.path.dirname(here)) / "__pycache__"]
-    if numba.config.CACHE_DIR:
-        from numba.core.caching import UserProvidedCacheLocator
-        dirs.append(pathlib.Path(numba.config.CACHE_DIR) / UserProvidedCacheLocator.get_suitable_cache_subpath(here))
-    return [d for d in dirs if d.is_dir()]
-
-
-def prune_stale_cache() -> int:
-    """Delete the cache entries of builds made from other versions of the engine's sources (their names carry
-    another source hash; numba would never load them again, and every engine edit leaves a set of about
-    10 MB behind). Entries of the current sources, and numba's own entries, are kept. Two versions of the
-    sources run in turn from one folder (an A/B timing that switches commits) delete each other's entries,
-    so each recompiles. Returns the count."""
-    removed = 0
-    for d in cache_dirs():
-        try:
-            names = [f for f in d.iterdir() if _ENTRY.search(f.name)]
-        except OSError:  # the folder went away or cannot be read: nothing to prune there
-            continue
-        for f in names:
-            if _ENTRY.search(f.name).group(1) != _ENGINE_HASH:
-                try:
-                    f.unlink()
-                    removed += 1
-                except OSError:  # read-only cache or removed by another process meanwhile: not ours to fix
-                    pass
-    return removed
-
-
 @lru_cache(maxsize=None)
 def _prune_once() -> int:
-    return prune_stale_cache()
+    return _prune_cache()
 
 
 def build(features: Features, *, cache: bool = True) -> Kernels:

@@ -257,33 +257,3 @@ class TestCodeIsLeftOut:
         sim.run(2, LOADING, record_every=2)  # compiles k.run_block: the step loop's copy of the kernel
         text = _pair_kernel_text(k.run_block.inspect_asm())
         assert re.search(r"\bv?sqrtpd\b", text) and re.search(r"\bv?divpd\b", text)
-
-
-class TestCachePrune:
-    def test_removes_only_other_source_versions(self, tmp_path, monkeypatch):
-        current, other = kernels._ENGINE_HASH, "0123456789"
-        assert current != other
-        names = [f"integrate._run_block__F1D1E1P0M0S0_{current}-261.py311.nbi",
-                 f"integrate._run_block__F1D1E1P0M1S1_{current}-261.py311.1.nbc",
-                 "neighbours.rebuild-318.py311.nbi",  # numba's own entry (no build tag): numba manages it
-                 f"notes_{other}.txt",
-                 f"contact._pair_range__F0D1E1P1M0_{other}-140.py311.nbi",
-                 f"contact._pair_range__F0D1E1P1M1_{other}-140.py311.2.nbc",
-                 f"contact._pair_range__F0D1E1P1M1S0_{other}-140.py311.2.nbc",
-                 f"contact._pair_range__F0D1E1P1_{other}-140.py311.2.nbc"]  # tag without the prefetch digit
-        for n in names:
-            (tmp_path / n).write_bytes(b"x")
-        monkeypatch.setattr(kernels, "cache_dirs", lambda: [tmp_path])
-        assert kernels.prune_stale_cache() == 4
-        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names[:4])
-
-    def test_finds_numbas_folder_under_numba_cache_dir(self, tmp_path, monkeypatch):
-        from numba.core.caching import UserProvidedCacheLocator
-        import numba
-        import os
-        from pipeline.dem import contact
-        monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
-        sub = tmp_path / UserProvidedCacheLocator.get_suitable_cache_subpath(os.path.abspath(contact.__file__))
-        assert sub not in kernels.cache_dirs()  # not there yet: nothing to prune
-        sub.mkdir()
-        assert sub in kernels.cache_dirs()
