@@ -13,10 +13,10 @@ Three more compile-time flags are not features of the physics: SCATTER, set in s
 run time) runs any scene and lets the run-time arguments decide; it is what Simulation.specialise = False
 uses, and tests call its kernels directly. For a scene both can run, a specialised build does the same
 arithmetic on the terms it keeps and the general build adds exact zeros for the others, so the results are
-equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk, in the folder of this
-version of the engine's numba sources (cache.py: a change to any of those files gives a new folder, so a stale
-inlined callee can never be loaded; the first build in a process deletes the folders of other versions), under
-a name that carries the feature tag and the same hash.
+equal (tests/dem/test_kernels.py). Builds are made on first use and cached by numba on disk, in the folder
+of this version of the engine's numba sources (cache.py: a change to any of those files gives a new folder,
+so a stale inlined callee can never be loaded; the first build in a process deletes the folders of older
+versions but the two most recently used), under a name that carries the feature tag and the same hash.
 
 Which build a scene gets (Features.of_scene): friction, damping and the energy counters are compiled out
 when the law or the run does not use them, and its run-time switches are frozen (``switches`` False,
@@ -116,7 +116,7 @@ class Kernels:
 @lru_cache(maxsize=None)
 def step_kernels(features: Features) -> Kernels:
     """The build for ``features`` (compiled lazily by numba on first call, cached on disk); one per process.
-    The first call in a process also removes the cache folders of other versions of the sources."""
+    The first call in a process also removes the cache folders of older versions of the sources (cache.prune)."""
     _prune_once()
     return build(features)
 

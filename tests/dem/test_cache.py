@@ -1,4 +1,5 @@
 """pipeline/dem/cache.py: one cache folder per version of the engine's numba sources, shared by every copy."""
+import ast
 import json
 import os
 import re
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from numba import njit
-from numba.core.caching import CacheImpl
+from numba.core.caching import CacheImpl, IndexDataCacheFile
 
 from pipeline.dem import cache
 
@@ -37,6 +38,8 @@ def _engine_copy(root: Path) -> Path:
     shutil.copy(REPO / "pipeline" / "__init__.py", root / "pipeline")
     shutil.copytree(REPO / "pipeline" / "dem", root / "pipeline" / "dem",
                     ignore=shutil.ignore_patterns("__pycache__"))
+    for f in (root / "pipeline").rglob("*.py"):  # a fresh copy's file times (git writes new ones)
+        os.utime(f, (1e9 + len(str(root)), 1e9 + len(str(root))))
     return root
 
 
@@ -63,12 +66,14 @@ class TestSharedFolder:
         space.write_text(space.read_text() + "\n# edited\n")
         edited = _probe(b, shared)
         assert (edited["misses"], edited["hits"]) == (1, 0)
-        assert edited["folder"] != first["folder"] and edited["pruned"] == 1  # the first version's folder
-        assert sorted(p.name for p in shared.iterdir()) == [Path(edited["folder"]).name]
+        assert edited["folder"] != first["folder"] and edited["pruned"] == 0  # the other version is kept
+        assert sorted(p.name for p in shared.iterdir()) == sorted({Path(first["folder"]).name,
+                                                                   Path(edited["folder"]).name})
+        assert (Path(first["folder"]) / ".lock").is_file()  # the index and data were written under the lock
 
 
 class TestPrune:
-    def test_removes_only_this_packages_other_versions(self, tmp_path, monkeypatch):
+    def test_keeps_the_most_recently_used_other_versions_and_other_packages(self, tmp_path, monkeypatch):
         import numba
         monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
         own = cache.cache_folder()
@@ -76,13 +81,16 @@ class TestPrune:
         keep = [own.name, "dem_at_0123456789ab-0123456789",  # another package (bench --against's copy)
                 "dem_4f3a9b0c1d2e3f40516273849a0b1c2d3e4f5a6b",  # numba's own path-named folder
                 "pipeline.dem-notahash"]
-        drop = ["pipeline.dem-0123456789", "pipeline.dem-abcdef0123"]
-        for name in keep + drop:
+        versions = [f"pipeline.dem-{k:010x}" for k in range(cache.KEEP_OTHER_VERSIONS + 2)]
+        for name in keep + versions:
             (tmp_path / name).mkdir()
             (tmp_path / name / "x.nbi").write_bytes(b"x")
+        for age, name in enumerate(versions):  # versions[0] the most recently used
+            os.utime(tmp_path / name, (2e9 - 1000 * age, 2e9 - 1000 * age))
         (tmp_path / "pipeline.dem-fedcba9876").write_bytes(b"a file, not a folder")
         assert cache.prune() == 2
-        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep + ["pipeline.dem-fedcba9876"])
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+            keep + versions[:cache.KEEP_OTHER_VERSIONS] + ["pipeline.dem-fedcba9876"])
 
     def test_no_root_yet_prunes_nothing(self, tmp_path, monkeypatch):
         import numba
@@ -96,20 +104,37 @@ class TestPrune:
 
 
 class TestLocator:
-    def test_installed_first_and_only_for_this_package(self):
-        assert cache.install() and CacheImpl._locator_classes[0] is cache.EngineCacheLocator
-        assert CacheImpl._locator_classes.count(cache.EngineCacheLocator) == 1  # install() twice: once
+    def test_the_package_import_installed_it_before_its_functions_were_made(self):
+        from pipeline.dem import integrate, neighbours
+        assert CacheImpl._locator_classes[0] is cache.EngineCacheLocator
+        for f in (integrate.cell_rate, neighbours.rebuild):
+            assert f._cache._cache_path == str(cache.cache_folder())
 
+    def test_installing_again_changes_nothing(self):
+        before = list(CacheImpl._locator_classes), IndexDataCacheFile.save, IndexDataCacheFile.load
+        assert cache.install()
+        assert (list(CacheImpl._locator_classes), IndexDataCacheFile.save, IndexDataCacheFile.load) == before
+
+    def test_other_files_keep_numbas_locators(self):
         def elsewhere(x):
             return x
-        assert cache.EngineCacheLocator.from_function(elsewhere, __file__) is None  # numba's locators decide
+        assert cache.EngineCacheLocator.from_function(elsewhere, __file__) is None
+        stats = Path(cache.PACKAGE_DIR) / "simulation.py"  # in the package, but not a numba source
+        assert cache.EngineCacheLocator.from_function(elsewhere, str(stats)) is None
         f = njit(cache=True)(elsewhere)
-        assert f(2) == 2 and not f._cache._cache_path.startswith(str(cache.cache_root() / "pipeline.dem-"))
+        assert f(2) == 2 and f._cache._cache_path != str(cache.cache_folder())
 
     def test_every_module_with_numba_code_is_hashed(self):
-        uses = {p.name for p in Path(cache.PACKAGE_DIR).glob("*.py")
-                if re.search(r"^from numba(\.\S+)? import .*\b(njit|prange|intrinsic)\b", p.read_text(), re.M)}
-        assert uses and uses == set(cache.SOURCES)
+        compiles = {"njit", "jit", "prange", "intrinsic", "vectorize", "guvectorize", "cfunc", "stencil",
+                    "overload", "generated_jit", "jitclass"}
+        uses = set()
+        for p in Path(cache.PACKAGE_DIR).glob("*.py"):
+            for node in ast.walk(ast.parse(p.read_text())):
+                name = node.id if isinstance(node, ast.Name) else node.attr if isinstance(node, ast.Attribute) \
+                    else node.name if isinstance(node, ast.alias) else None
+                if name is not None and name.rpartition(".")[2] in compiles:
+                    uses.add(p.name)
+        assert uses == set(cache.SOURCES)
 
     @pytest.mark.parametrize("name", cache.SOURCES)
     def test_a_change_to_any_source_changes_the_hash(self, name, tmp_path, monkeypatch):
