@@ -36,16 +36,22 @@ from .space import face_heights
 
 _SCRATCH = ("head", "nxt", "old_i", "old_j", "old_S", "old_sp")  # NeighbourList fields a rebuild sets before use
 _PAIR_FIELDS = ("i", "j", "S", "spring")  # (capacity, ...) arrays whose first n_pairs entries are the list
-# dtype of the pair indices i, j and shifts S: the pair kernel streams them every step, and 32 bits (2^31 discs,
-# shifts up to 2^31 cells) halve those 32 of its ~100 bytes per pair (measured: README, "Performance")
+# dtype of the pair indices i, j: the pair kernel streams them every step, and 32 bits (2^31 discs) halve those
+# 16 of its ~100 bytes per pair (measured: README, "Performance")
 PAIR_INT = np.int32
+# dtype of the image shifts S: 8 bits, 2 bytes per pair instead of 8 (the step 0.88 - 0.90 x at 64000 discs,
+# 0.86 x at 256000, the same at 4000: README); exact in the branch's float sum. A shift is at most ceil(cutoff / face
+# height) + 1 cells (a small cell's images) plus the wraps between rebuilds, and allocate refuses a cell that
+# could need more than SHIFT_MAX
+SHIFT_INT = np.int8
+SHIFT_MAX = int(np.iinfo(SHIFT_INT).max)
 
 
 @dataclass
 class NeighbourList:
     """Arrays of a half pair list with capacity ``capacity`` (all preallocated, mutated in place).
 
-    i, j (cap,) int32; S (cap, 2) int32 image shifts of the wrapped positions (PAIR_INT); spring (cap,) N tangential spring
+    i, j (cap,) int32 (PAIR_INT); S (cap, 2) int8 image shifts of the wrapped positions (SHIFT_INT); spring (cap,) N tangential spring
     (force on j along t = (-n_y, n_x), n from i to j; history carried through rebuilds); meta (4,) int64 = [n_pairs, overflow, n_rebuilds, brute];
     csr_start (N+1,), csr_ent (2 cap,) int64; s_ref, img_ref (N, 2), H_ref (2, 2) positions at the
     last rebuild; head (bin_capacity,), nxt (N,) cell-list scratch; old_* scratch for the spring merge.
@@ -124,12 +130,12 @@ def _bin_capacity(H, cutoff):
 
 def _empty(n, cap, bcap, skin, r_max):
     return NeighbourList(
-        i=np.zeros(cap, PAIR_INT), j=np.zeros(cap, PAIR_INT), S=np.zeros((cap, 2), PAIR_INT),
+        i=np.zeros(cap, PAIR_INT), j=np.zeros(cap, PAIR_INT), S=np.zeros((cap, 2), SHIFT_INT),
         spring=np.zeros(cap), meta=np.zeros(4, np.int64),
         csr_start=np.zeros(n + 1, np.int64), csr_ent=np.zeros(2 * cap, np.int64),
         s_ref=np.zeros((n, 2)), img_ref=np.zeros((n, 2), np.int64), H_ref=np.zeros((2, 2)),
         head=np.zeros(bcap, np.int64), nxt=np.zeros(n, np.int64),
-        old_i=np.zeros(cap, PAIR_INT), old_j=np.zeros(cap, PAIR_INT), old_S=np.zeros((cap, 2), PAIR_INT),
+        old_i=np.zeros(cap, PAIR_INT), old_j=np.zeros(cap, PAIR_INT), old_S=np.zeros((cap, 2), SHIFT_INT),
         old_sp=np.zeros(cap), skin=float(skin), r_max=float(r_max))
 
 
@@ -147,6 +153,7 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     H = np.ascontiguousarray(H, dtype=np.float64)
     n = s.shape[0]
     r_max = float(radii.max())
+    _check_shift_range(H, 2 * r_max + skin, history)
     bcap = _bin_capacity(H, 2 * r_max + skin)
     cap = capacity or max(64, 4 * n)
     while True:
@@ -171,6 +178,19 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
             return nl2
     nl.meta[2] = 1
     return nl
+
+
+def _check_shift_range(H, cutoff, history):
+    """ValueError if an image shift of this cell (m) and cutoff (m) could leave SHIFT_INT's range: a small
+    cell's pairs reach ceil(cutoff / face height) + 1 cells, and wraps between rebuilds add up to 2."""
+    reach = int(np.ceil(cutoff / min(face_heights(H)))) + 3
+    if reach > SHIFT_MAX:
+        raise ValueError(f"the periodic cell is {reach - 3} times thinner than the neighbour cutoff "
+                         f"({cutoff:.3g} m, 2 r_max + skin): its image shifts would pass {SHIFT_MAX}; use a cell "
+                         f"at least {cutoff / (SHIFT_MAX - 3):.3g} m across, or a smaller skin")
+    if history is not None and len(history[2]) and int(np.abs(np.asarray(history[2])).max()) > SHIFT_MAX - 2:
+        raise ValueError(f"a contact's image shift exceeds {SHIFT_MAX - 2} cells: the contacts given do not "
+                         "belong to these wrapped positions (shifts are those of the wrapped positions)")
 
 
 def _load_history(nl, hi, hj, hS, hsp):
@@ -481,7 +501,7 @@ def shift_pairs(p, a, cells, csr_start, csr_ent, pS):
     """Disc p's image counter along axis a (0 or 1) has moved by ``cells`` (its s by -cells): move the image
     shift S of each of its pairs to match, -cells where p is the pair's i and +cells where it is j (a pair of a
     disc with its own image has both entries, which cancel), so that d = s_j - s_i + S is the same branch.
-    csr_start, csr_ent: the CSR table of the list (rebuild); pS (cap, 2) int32."""
+    csr_start, csr_ent: the CSR table of the list (rebuild); pS (cap, 2) int8 (SHIFT_INT)."""
     for e in range(csr_start[p], csr_start[p + 1]):
         ent = csr_ent[e]
         k = ent >> 1

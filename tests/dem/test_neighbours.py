@@ -57,6 +57,36 @@ def test_small_cell_self_images():
     _check_sorted_and_csr(nl, 3)
 
 
+class TestShiftRange:
+    """Image shifts are int8 (nb.SHIFT_INT): a cell whose shifts could leave that range is refused up front."""
+
+    R = np.array([1.0e-3, 0.6e-3, 0.8e-3])
+    S = np.array([[0.1, 0.2], [0.6, 0.5], [0.3, 0.8]])
+
+    def test_the_thinnest_allowed_cell_lists_every_image_exactly(self):
+        # a face height of cutoff / (SHIFT_MAX - 4): the brute-force path reaches SHIFT_MAX - 3 cells
+        skin = 0.3e-3
+        cut = 2 * self.R.max() + skin
+        h = cut / (nb.SHIFT_MAX - 4)
+        H = np.array([[h, 0.0], [0.0, 6e-3]])
+        nl = nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, skin)
+        assert nl.S.dtype == nb.SHIFT_INT and int(np.abs(nl.S[:nl.n_pairs]).max()) >= nb.SHIFT_MAX - 5
+        assert _listed(nl) == nb.brute_force_pairs(self.S, self.R, H, skin)
+
+    def test_a_thinner_cell_is_refused_with_the_size_it_needs(self):
+        skin = 0.3e-3
+        cut = 2 * self.R.max() + skin
+        H = np.array([[cut / (nb.SHIFT_MAX - 1), 0.0], [0.0, 6e-3]])
+        with pytest.raises(ValueError, match="times thinner than the neighbour cutoff.*at least"):
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, skin)
+
+    def test_a_contact_shift_out_of_range_is_refused(self):
+        H = np.array([[5e-3, 0.0], [0.0, 6e-3]])
+        hist = (np.array([0]), np.array([1]), np.array([[200, 0]]), np.array([0.0]))
+        with pytest.raises(ValueError, match="image shift exceeds"):
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, 0.3e-3, history=hist)
+
+
 def test_overflow_flag_and_grow():
     rng = np.random.default_rng(2)
     n = 200
