@@ -153,7 +153,7 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     H = np.ascontiguousarray(H, dtype=np.float64)
     n = s.shape[0]
     r_max = float(radii.max())
-    _check_shift_range(H, 2 * r_max + skin, history)
+    _check_shift_range(H, 2 * r_max + skin, skin, history)
     bcap = _bin_capacity(H, 2 * r_max + skin)
     cap = capacity or max(64, 4 * n)
     while True:
@@ -180,16 +180,19 @@ def allocate(s, img, radii, H, skin, *, capacity=None, history=None):
     return nl
 
 
-def _check_shift_range(H, cutoff, history):
-    """ValueError if an image shift of this cell (m) and cutoff (m) could leave SHIFT_INT's range: a small
-    cell's pairs reach ceil(cutoff / face height) + 1 cells, and wraps between rebuilds add up to 2."""
-    reach = int(np.ceil(cutoff / min(face_heights(H)))) + 3
+def _check_shift_range(H, cutoff, skin, history):
+    """ValueError if an image shift of this cell (m), cutoff (m, 2 r_max + skin) and skin (m) could leave
+    SHIFT_INT's range: a small cell's pairs reach ceil(cutoff / h) + 1 cells (h: the smallest face height), and
+    between rebuilds each disc moves up to skin / 2, so wraps add up to ceil(skin / h) + 2; the bound is taken
+    for h / 2, so the cell may halve its thickness during a run (rebuilds inside the step loop do not check)."""
+    h = min(face_heights(H)) / 2.0
+    reach = int(np.ceil(cutoff / h)) + 1 + int(np.ceil(skin / h)) + 2
     if reach > SHIFT_MAX:
-        raise ValueError(f"the periodic cell is {reach - 3} times thinner than the neighbour cutoff "
-                         f"({cutoff:.3g} m, 2 r_max + skin): its image shifts would pass {SHIFT_MAX}; use a cell "
-                         f"at least {cutoff / (SHIFT_MAX - 3):.3g} m across, or a smaller skin")
-    if history is not None and len(history[2]) and int(np.abs(np.asarray(history[2])).max()) > SHIFT_MAX - 2:
-        raise ValueError(f"a contact's image shift exceeds {SHIFT_MAX - 2} cells: the contacts given do not "
+        raise ValueError(f"the periodic cell is too thin for the neighbour cutoff ({cutoff:.3g} m, 2 r_max + skin) "
+                         f"and skin ({skin:.3g} m): its image shifts could pass {SHIFT_MAX}; use a cell at least "
+                         f"{2.0 * (cutoff + skin) / (SHIFT_MAX - 5):.3g} m across, or a smaller skin")
+    if history is not None and len(history[2]) and int(np.abs(np.asarray(history[2], np.int64)).max()) > SHIFT_MAX:
+        raise ValueError(f"a contact's image shift exceeds {SHIFT_MAX} cells: the contacts given do not "
                          "belong to these wrapped positions (shifts are those of the wrapped positions)")
 
 

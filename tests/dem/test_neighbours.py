@@ -62,29 +62,42 @@ class TestShiftRange:
 
     R = np.array([1.0e-3, 0.6e-3, 0.8e-3])
     S = np.array([[0.1, 0.2], [0.6, 0.5], [0.3, 0.8]])
+    SKIN = 0.3e-3
+
+    def _thinnest(self):
+        """The face height at the limit: ceil(cut / (h/2)) + 1 + ceil(skin / (h/2)) + 2 = SHIFT_MAX."""
+        cut = 2 * self.R.max() + self.SKIN
+        return 2 * (cut + self.SKIN) / (nb.SHIFT_MAX - 5), cut
 
     def test_the_thinnest_allowed_cell_lists_every_image_exactly(self):
-        # a face height of cutoff / (SHIFT_MAX - 4): the brute-force path reaches SHIFT_MAX - 3 cells
-        skin = 0.3e-3
-        cut = 2 * self.R.max() + skin
-        h = cut / (nb.SHIFT_MAX - 4)
-        H = np.array([[h, 0.0], [0.0, 6e-3]])
-        nl = nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, skin)
-        assert nl.S.dtype == nb.SHIFT_INT and int(np.abs(nl.S[:nl.n_pairs]).max()) >= nb.SHIFT_MAX - 5
-        assert _listed(nl) == nb.brute_force_pairs(self.S, self.R, H, skin)
+        h, cut = self._thinnest()
+        H = np.array([[h * (1 + 1e-9), 0.0], [0.0, 6e-3]])
+        nl = nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, self.SKIN)
+        assert nl.S.dtype == nb.SHIFT_INT and int(np.abs(nl.S[:nl.n_pairs].astype(np.int64)).max()) >= int(cut / h)
+        assert _listed(nl) == nb.brute_force_pairs(self.S, self.R, H, self.SKIN)
 
     def test_a_thinner_cell_is_refused_with_the_size_it_needs(self):
-        skin = 0.3e-3
-        cut = 2 * self.R.max() + skin
-        H = np.array([[cut / (nb.SHIFT_MAX - 1), 0.0], [0.0, 6e-3]])
-        with pytest.raises(ValueError, match="times thinner than the neighbour cutoff.*at least"):
-            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, skin)
+        h, _ = self._thinnest()
+        H = np.array([[h * 0.97, 0.0], [0.0, 6e-3]])
+        with pytest.raises(ValueError, match="too thin for the neighbour cutoff.*at least"):
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, self.SKIN)
 
-    def test_a_contact_shift_out_of_range_is_refused(self):
+    def test_a_large_skin_counts_its_wraps(self):
+        # the same cell passes with no skin to speak of and is refused with a skin of many face heights
+        H = np.array([[1.2e-3, 0.0], [0.0, 6e-3]])
+        nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, 1e-5)
+        with pytest.raises(ValueError, match="too thin"):
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, 0.08)
+
+    @pytest.mark.parametrize("shift", [200, -128])
+    def test_a_contact_shift_out_of_range_is_refused(self, shift):
         H = np.array([[5e-3, 0.0], [0.0, 6e-3]])
-        hist = (np.array([0]), np.array([1]), np.array([[200, 0]]), np.array([0.0]))
+        hist = (np.array([0]), np.array([1]), np.array([[shift, 0]]), np.array([0.0]))
         with pytest.raises(ValueError, match="image shift exceeds"):
-            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, 0.3e-3, history=hist)
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, self.SKIN, history=hist)
+        int8_hist = (hist[0], hist[1], np.array([[-128, 0]], np.int8), hist[3])  # abs(-128) is -128 in int8
+        with pytest.raises(ValueError, match="image shift exceeds"):
+            nb.allocate(self.S, np.zeros((3, 2), np.int64), self.R, H, self.SKIN, history=int8_hist)
 
 
 def test_overflow_flag_and_grow():
