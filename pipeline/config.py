@@ -80,6 +80,9 @@ class PackingConfig(Section):
     unbalanced_tolerance: float = Field(1e-2, gt=0, lt=1.0, description="unbalanced force ratio at equilibrium [1]")
     max_steps: int = Field(400_000, ge=100, description="give up after this many steps [1]")
     check_every: int = Field(500, ge=1, description="steps between equilibrium checks [1]")
+    morton_numbering_min_particles: int = Field(
+        8000, ge=0, description="from this many discs on, the gas is numbered along a Morton curve of the cell, so "
+                                "that discs near in space are near in memory (0: always) [1]")
 
 
 class ConsolidationConfig(Section):

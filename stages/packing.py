@@ -2,7 +2,10 @@
 
 Protocol: diameters from the fitted grading (``pipeline.grading``); discs placed at random
 without overlap (largest first, seeded) in a square periodic cell at
-``packing.initial_solid_fraction``; then both cell axes servo-controlled towards
+``packing.initial_solid_fraction``; from ``packing.morton_numbering_min_particles`` discs on,
+renumbered along a Morton curve of the cell (:func:`number_along_curve`; every later stage keeps
+the numbering: discs near in space are then near in memory, which the engine's step needs once
+its arrays leave the caches); then both cell axes servo-controlled towards
 ``packing.pressure`` with friction off and strong local damping, until the stress is within
 tolerance and the unbalanced force ratio is small.  Frictionless compaction is the
 standard route to the densest disordered state.
@@ -14,6 +17,7 @@ import numpy as np
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
 from pipeline.dem import Simulation
+from pipeline.dem.space import spatial_order
 from pipeline.grading import fit_grading, grading_summary
 from pipeline.graph import StageOutput
 from stages.common import compact, contact_law, dt_attrs, simulation_kwargs, state_dataset, void_ratio
@@ -53,6 +57,14 @@ def random_gas(radii: np.ndarray, side: float, rng: np.random.Generator, max_tri
     return pos
 
 
+def number_along_curve(positions: np.ndarray, radii: np.ndarray, side: float) -> tuple[np.ndarray, np.ndarray]:
+    """The discs (positions (N, 2) m, radii (N,) m) renumbered along a Morton curve of the periodic square of
+    ``side`` m (pipeline.dem.space.spatial_order): the same discs, numbered so that a disc's contacts are mostly
+    with discs of nearby numbers."""
+    order = spatial_order(positions, np.diag([side, side]))
+    return positions[order], radii[order]
+
+
 def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     s, p = cfg.scene, cfg.packing
     rng = np.random.Generator(np.random.PCG64(s.seed))
@@ -61,6 +73,8 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     radii = 0.5 * diameters
     side = float(np.sqrt(np.sum(np.pi * radii**2) / p.initial_solid_fraction))
     positions = random_gas(radii, side, rng)
+    if s.particles >= p.morton_numbering_min_particles:
+        positions, radii = number_along_curve(positions, radii, side)
 
     law = contact_law(cfg, friction=0.0, local_damping=p.local_damping)
     sim = Simulation(positions, radii, np.diag([side, side]), law=law, **simulation_kwargs(cfg))

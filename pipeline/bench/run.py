@@ -65,6 +65,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--speedup", action="store_true",
                         help="time --threads T (2 or more) against one thread in one process, alternating, and "
                              "compare their final states (speedup.py)")
+    parser.add_argument("--numbering", action="store_true",
+                        help="time the discs numbered along a Morton curve against a random numbering (a packing's "
+                             "placement order) in one process, alternating (numbering.py)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="best of this many timed runs of --steps steps (3): ours continues the same run, "
                              "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
@@ -106,12 +109,12 @@ def _tile_rows(a, reps: int) -> np.ndarray:
 
 
 def permute_scene(sc: dict, order: np.ndarray) -> dict:
-    """Renumber the discs: new disc k is old disc order[k] (contacts follow)."""
+    """Renumber the discs: new disc k is old disc order[k] (contacts, if given, follow)."""
     inv = np.empty_like(order)
     inv[order] = np.arange(len(order))
     c = sc["contacts"]
     return dict(sc, positions=sc["positions"][order], radii=sc["radii"][order], velocities=sc["velocities"][order],
-                spins=sc["spins"][order], contacts=dict(c, i=inv[c["i"]], j=inv[c["j"]]))
+                spins=sc["spins"][order], contacts=None if c is None else dict(c, i=inv[c["i"]], j=inv[c["j"]]))
 
 
 def _state_from_dataset(path):
@@ -298,11 +301,12 @@ def main(args) -> int:
         print(f"bench: --repeats must be at least 1 (got {args.repeats})", file=sys.stderr)
         return 1
     modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
-                             ("--against", bool(args.against)), ("--speedup", args.speedup)) if on]
+                             ("--against", bool(args.against)), ("--speedup", args.speedup),
+                             ("--numbering", args.numbering)) if on]
     if len(modes) > 1:
         print(f"bench: {' and '.join(modes)} are separate measurements; run them one at a time", file=sys.stderr)
         return 2
-    for mode, on in (("--against", bool(args.against)), ("--speedup", args.speedup)):
+    for mode, on in (("--against", bool(args.against)), ("--speedup", args.speedup), ("--numbering", args.numbering)):
         if on and args.vs_lammps:
             print(f"bench: {mode} cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
             return 2
@@ -319,6 +323,8 @@ def main(args) -> int:
         from pipeline.bench.against import bench_against as measure, print_against as report
     elif args.speedup:
         from pipeline.bench.speedup import bench_speedup as measure, print_speedup as report
+    elif args.numbering:
+        from pipeline.bench.numbering import bench_numbering as measure, print_numbering as report
     else:
         measure, report = bench, _print_result
     try:

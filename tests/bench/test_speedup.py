@@ -1,33 +1,19 @@
 """``bench --speedup`` (pipeline.bench.speedup): both thread counts run the same steps in one process, and
 what it refuses before any work."""
-import argparse
-
 import numba
 import numpy as np
 import pytest
 
-from pipeline.bench import add_arguments, run, speedup
+from pipeline.bench import run, speedup
 from pipeline.bench.scene import hex_scene
-
-
-def _args(*extra):
-    p = argparse.ArgumentParser()
-    add_arguments(p)
-    return p.parse_args(list(extra))
-
-
-def _hex(n_side):
-    """A bench-scene dict of a hex packing (no contacts given: the engine finds them)."""
-    pos, r, H = hex_scene(n_side, n_rows=n_side, seed=5, overlap=0.005)
-    return dict(positions=pos, radii=r, cell=H, velocities=np.zeros_like(pos), spins=np.zeros(len(r)),
-                contacts=None)
+from tests.bench.helpers import bench_args, hex_bench_scene
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeypatch):
-    monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (_hex(92), "hex"))
-    res = speedup.bench_speedup(_args("--speedup", "--threads", "2", "--particles", str(92 * 92), "--steps", "4",
-                                      "--warmup", "2", "--repeats", "3"))
+    monkeypatch.setattr(speedup, "build_scene", lambda cfg, n, packing, sort, log: (hex_bench_scene(92), "hex"))
+    res = speedup.bench_speedup(bench_args("--speedup", "--threads", "2", "--particles", str(92 * 92), "--steps", "4",
+                                           "--warmup", "2", "--repeats", "3"))
     assert res["particles"] == 92 * 92
     assert (res["serial_threads"], res["threads"]) == (1, 2)
     assert "P0" in res["serial_build"] and "P1" in res["build"]  # the serial build against the parallel one
@@ -44,14 +30,14 @@ def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeyp
 def test_too_few_discs_for_the_threads_is_refused_before_any_work(monkeypatch, threads, particles, smallest):
     monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
     with pytest.raises(ValueError, match=f"{particles} discs are too few .* give --particles {smallest} or more"):
-        speedup.bench_speedup(_args("--speedup", "--threads", str(threads), "--particles", str(particles)))
+        speedup.bench_speedup(bench_args("--speedup", "--threads", str(threads), "--particles", str(particles)))
 
 
 def test_more_threads_than_numba_has_is_refused_before_any_work(monkeypatch):
     monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
     t = numba.config.NUMBA_NUM_THREADS + 1
     with pytest.raises(ValueError, match=f"numba has only {t - 1} threads here"):
-        speedup.bench_speedup(_args("--speedup", "--threads", str(t), "--particles", str(t * 4096)))
+        speedup.bench_speedup(bench_args("--speedup", "--threads", str(t), "--particles", str(t * 4096)))
 
 
 @pytest.mark.parametrize("extra, code, message", [
@@ -61,7 +47,7 @@ def test_more_threads_than_numba_has_is_refused_before_any_work(monkeypatch):
 ])
 def test_refused_before_any_work(capsys, monkeypatch, extra, code, message):
     monkeypatch.setattr(speedup, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
-    assert run.main(_args("--speedup", *extra)) == code
+    assert run.main(bench_args("--speedup", *extra)) == code
     assert message in capsys.readouterr().err
 
 

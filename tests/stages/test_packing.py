@@ -1,0 +1,70 @@
+"""stages/packing.py: the random gas's numbering along a Morton curve, and when the stage applies it."""
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pipeline.config import load_config
+from pipeline.dem.space import spatial_order
+from stages import packing
+
+
+def _gas(n, seed=3, solid_fraction=0.45):
+    rng = np.random.default_rng(seed)
+    radii = rng.uniform(0.5, 1.5, n)
+    side = float(np.sqrt(np.sum(np.pi * radii ** 2) / solid_fraction))
+    return packing.random_gas(radii, side, rng), radii, side
+
+
+def _neighbour_gaps(positions, radii, side, reach=1.5):
+    """|i - j| over the disc pairs closer than reach (r_i + r_j), found across the periodic boundary."""
+    tree = cKDTree(np.mod(positions, side), boxsize=side)
+    pairs = tree.query_pairs(2.0 * reach * radii.max(), output_type="ndarray")
+    d = positions[pairs[:, 1]] - positions[pairs[:, 0]]
+    d -= side * np.round(d / side)
+    near = np.hypot(d[:, 0], d[:, 1]) < reach * (radii[pairs[:, 0]] + radii[pairs[:, 1]])
+    assert near.sum() > len(radii)  # a gas at 0.45 has more near pairs than discs
+    return np.abs(pairs[near, 1] - pairs[near, 0])
+
+
+class TestNumberAlongCurve:
+    def test_the_same_discs_in_curve_order(self):
+        pos, radii, side = _gas(1500)
+        p2, r2 = packing.number_along_curve(pos, radii, side)
+        rows = lambda p, r: np.sort(np.column_stack([p, r]).view("f8,f8,f8"), axis=0)  # noqa: E731
+        assert np.array_equal(rows(pos, radii), rows(p2, r2))  # a permutation of the (x, y, r) rows
+        assert np.array_equal(spatial_order(p2, np.diag([side, side])), np.arange(len(r2)))  # already in order
+
+    def test_neighbours_get_nearby_numbers(self):
+        pos, radii, side = _gas(1500)
+        before = _neighbour_gaps(pos, radii, side)
+        after = _neighbour_gaps(*packing.number_along_curve(pos, radii, side), side)
+        n = len(radii)
+        # placement order is random in space: a neighbour's number is anywhere (median gap ~ 0.29 n)
+        assert np.median(before) > 0.2 * n
+        assert np.median(after) < 0.02 * n and np.mean(after < 0.05 * n) > 0.8
+
+
+class TestStageNumbering:
+    @pytest.fixture(scope="class")
+    def packings(self):
+        """The stage at 200 discs with the default threshold (above 200: placement order) and with 0 (always)."""
+        cfg = load_config("configs/smoke.yaml")
+        cfg = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"particles": 200})})
+        out = {}
+        for label, threshold in (("default", cfg.packing.morton_numbering_min_particles), ("always", 0)):
+            c = cfg.model_copy(update={"packing": cfg.packing.model_copy(
+                update={"morton_numbering_min_particles": threshold})})
+            out[label] = packing.compute(c, {}).dataset
+        return out
+
+    def test_default_threshold_is_above_the_paper_scene(self):
+        assert load_config("configs/paper.yaml").packing.morton_numbering_min_particles > 4000
+
+    def test_numbered_along_the_curve_only_from_the_threshold(self, packings):
+        gaps = {}
+        for label, ds in packings.items():
+            ci, cj = ds["contact_i"].values, ds["contact_j"].values
+            gaps[label] = np.median(np.abs(cj.astype(np.int64) - ci))
+        assert gaps["always"] < 0.05 * 200 < 0.2 * 200 < gaps["default"]
+        # the same drawn discs either way
+        assert np.array_equal(np.sort(packings["always"]["radii"].values), np.sort(packings["default"]["radii"].values))
