@@ -36,3 +36,49 @@ def test_refused_before_any_work(capsys, monkeypatch, extra, code, message):
     monkeypatch.setattr(numbering, "build_scene", lambda *a, **k: pytest.fail("built a scene"))
     assert run.main(bench_args("--numbering", *extra)) == code
     assert message in capsys.readouterr().err
+
+
+def _lattice_run(moved):
+    """A biaxial-like Dataset of two snapshot pairs on a 64 x 64 square lattice (reduced positions), the contacts
+    of each snapshot the lattice neighbours of where the discs are then; in the second pair's snapshot the discs
+    sit at the sites of ``moved`` (a permutation: disc p at site moved[p])."""
+    import xarray as xr
+    m = 64
+    site = (np.stack(np.meshgrid(np.arange(m), np.arange(m), indexing="ij"), -1).reshape(-1, 2) + 0.5) / m
+    right = np.arange(m * m).reshape(m, m)
+    nb = np.concatenate([np.stack([right.ravel(), np.roll(right, -1, 0).ravel()], 1),
+                         np.stack([right.ravel(), np.roll(right, -1, 1).ravel()], 1)])  # site pairs
+    disc_at = np.empty(m * m, np.int64)
+    disc_at[moved] = np.arange(m * m)  # the disc sitting at each site in the moved snapshot
+    reduced = np.stack([site, site, site[moved], site[moved]])
+    contacts = [nb, disc_at[nb]]
+    off = np.array([0, len(nb), 2 * len(nb)])
+    return xr.Dataset({
+        "snapshot_reduced": (("snapshot", "particle", "axis"), reduced),
+        "snapshot_cell": (("snapshot", "row", "col"), np.tile(np.eye(2), (4, 1, 1))),
+        "snapshot_axial_strain": (("snapshot",), np.array([0.0, 1e-4, 0.1, 0.1001])),
+        "pair_first": (("pair",), np.array([0, 2])), "pair_contact_offset": (("pair_edge",), off),
+        "contact_i": (("snapshot_contact",), np.concatenate([c[:, 0] for c in contacts])),
+        "contact_j": (("snapshot_contact",), np.concatenate([c[:, 1] for c in contacts]))})
+
+
+class TestLocalityThroughRun:
+    def test_discs_that_stay_put_keep_the_fresh_numbering(self):
+        rows = numbering.locality_through_run(_lattice_run(np.arange(64 * 64)))
+        assert [r["snapshot"] for r in rows] == [0, 2] and rows[1]["axial_strain"] == 0.1
+        for r in rows:
+            assert r["kept_median_gap"] == r["fresh_median_gap"] and r["kept_far_share"] == r["fresh_far_share"]
+        assert rows[0]["kept_far_share"] < 0.1  # a Morton numbering of a lattice: few neighbours a block apart
+
+    def test_shuffled_discs_lose_the_numbering_they_kept(self):
+        rows = numbering.locality_through_run(_lattice_run(np.random.default_rng(0).permutation(64 * 64)))
+        first, moved = rows
+        assert moved["fresh_far_share"] == pytest.approx(first["fresh_far_share"])  # a fresh curve is local again
+        assert moved["kept_far_share"] > 0.5 and moved["kept_median_gap"] > 800  # the kept one is random: 0.56, ~1200
+
+    def test_prints_a_table(self, tmp_path, capsys):
+        path = tmp_path / "biaxial.nc"
+        _lattice_run(np.arange(64 * 64)).to_netcdf(path)
+        assert numbering.main([str(path), "--every", "1"]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert len(lines) == 4 and lines[2].startswith("| 0.000 |") and lines[3].startswith("| 0.100 |")
