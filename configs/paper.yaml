@@ -33,7 +33,7 @@ packing:
   unbalanced_tolerance: 1.0e-2  # open: jammed is enough here; consolidation equilibrates to 1e-4 (e0 0.1540 vs 0.1516 at 1e-3)
   max_steps: 400000
   check_every: 500
-  morton_numbering_min_particles: 8000  # open: numbered along a Morton curve the step is 1.06-1.08 x faster at 9000 discs, 1.13-1.9 x at 16000-256000, 0.98-1.04 x at 1000-4000 (bench --numbering); the paper's 4000 discs keep the placement's numbering
+  morton_numbering_min_particles: 8000  # open: numbered along a Morton curve the step is 1.06-1.08 x faster at 9000 discs, 1.13-1.9 x at 16000-256000, 0.95-1.10 x (noise) at 1000-4000 (bench --numbering); the paper's 4000 discs keep the placement's numbering
 consolidation:
   confining_stress: 3.0e6       # open: with the friction below, e0 = 0.154 and mean overlap 1.02e-2 d50 (study consolidation)
   compaction_friction: 0.05     # open: near-frictionless compaction: e0 and overlap both within 0.004 and 2 % of the paper

@@ -82,7 +82,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
             unbalanced_tol=p.unbalanced_tolerance, check_every=p.check_every, max_steps=p.max_steps,
             label="packing")
     m = sim.measure()
-    summary = grading_summary(diameters)
+    summary = grading_summary(2.0 * radii)  # the drawn diameters, in the discs' numbering
     e = void_ratio(radii, sim.cell)
     metrics = {
         **{k: (v / s.d50 if k.startswith("d") else v) for k, v in summary.items()},

@@ -5,9 +5,12 @@ with discs anywhere in memory. The packing stage renumbers the gas along a Morto
 ``packing.morton_numbering_min_particles`` discs on; this is the measurement behind that threshold. Two
 Simulations of the bench scene, one numbered along the curve (``pipeline.dem.space.spatial_order``), one in a
 seeded random order (what the placement gives), alternate segments of ``--steps`` steps, ``--repeats`` times, in
-one process (CPU time of the thread on one thread, else the wall clock). Printed: the best of each, the random
-over the Morton time (best over best) and the median of the per-round ratios. The two runs add each disc's forces
-in different orders, so their states are not compared (they are the same scene, not the same bits).
+one process (CPU time of the thread on one thread, else the wall clock), with a third in the numbering the
+scene comes with ("as packed": the packing stage's own, which is the curve's from the threshold on; tiles of it in
+the tiled scenes). Printed: the best of each, each numbering's time over the Morton time (best over best) and the
+median of the per-round ratios, and the neighbour rebuilds of each run (a rebuild in one run and not in another
+moves a short round's ratio). The runs add each disc's forces in different orders, so their states are not compared
+(they are the same scene, not the same bits).
 
 ``python -m pipeline.bench.numbering results/<config>/biaxial.nc`` asks whether a numbering set at the start of a
 run stays local while the discs rearrange (locality_through_run): the contacts of every snapshot pair, numbered
@@ -15,6 +18,7 @@ along the curve of the run's first snapshot and along a fresh curve of their own
 """
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -22,6 +26,8 @@ import numpy as np
 from .against import alternate
 from .run import bench_config, bench_simulation, build_scene, loading_control, permute_scene
 
+#: numbers along the curve within which a disc's contacts lie in a fresh numbering (locality_through_run)
+NEAR_GAP = 64
 #: the seed of the random numbering (any fixed seed: the measurement is of locality, not of one order)
 RANDOM_SEED = 1
 
@@ -32,13 +38,11 @@ def bench_numbering(args, log=lambda m: None) -> dict:
     from pipeline.dem import Simulation
     from pipeline.dem.space import spatial_order
 
-    if args.no_sort:
-        raise ValueError("--numbering sets the numbering itself (Morton against random): drop --no-sort")
     cfg = bench_config(args)
     numba.set_num_threads(int(args.threads))
     sc, how = build_scene(cfg, int(args.particles), args.packing, sort=False, log=log)
     n = len(sc["radii"])
-    orders = {"morton": spatial_order(sc["positions"], sc["cell"]),
+    orders = {"morton": spatial_order(sc["positions"], sc["cell"]), "packed": np.arange(n),
               "random": np.random.default_rng(RANDOM_SEED).permutation(n)}
     control = loading_control(cfg)
     sims = {}
@@ -47,25 +51,32 @@ def bench_numbering(args, log=lambda m: None) -> dict:
         log(f"[bench] warm-up ({label} numbering)")
         sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
         sims[label] = sim
-    clock = time.thread_time if int(args.threads) == 1 else time.perf_counter
-    runs = alternate(sims, control, int(args.steps), int(args.repeats), clock)
-    morton, rand = np.array(runs["morton"]), np.array(runs["random"])
-    return dict(particles=n, steps=int(args.steps), repeats=int(args.repeats), threads=int(args.threads),
-                scene=how, clock="thread CPU time" if clock is time.thread_time else "wall clock",
-                steps_run=[int(s.step) for s in sims.values()],
-                ms_per_step=float(morton.min()), random_ms_per_step=float(rand.min()),
-                ms_per_step_runs=morton.tolist(), random_ms_per_step_runs=rand.tolist(),
-                ratio_random=float(rand.min() / morton.min()),
-                ratio_random_median=float(np.median(rand / morton)))
+    rebuilds0 = {label: int(sim._nl.meta[2]) for label, sim in sims.items()}
+    threads = sims["morton"]._threads_used()
+    clock = time.thread_time if threads == 1 else time.perf_counter
+    runs = {label: np.array(r) for label, r in alternate(sims, control, int(args.steps), int(args.repeats),
+                                                         clock).items()}
+    res = dict(particles=n, steps=int(args.steps), repeats=int(args.repeats), threads=threads, scene=how,
+               clock="thread CPU time" if clock is time.thread_time else "wall clock",
+               ms_per_step=float(runs["morton"].min()), ms_per_step_runs=runs["morton"].tolist(),
+               neighbour_rebuilds=int(sims["morton"]._nl.meta[2]) - rebuilds0["morton"])
+    for label in ("packed", "random"):
+        res.update({f"{label}_ms_per_step": float(runs[label].min()), f"{label}_ms_per_step_runs": runs[label].tolist(),
+                    f"{label}_neighbour_rebuilds": int(sims[label]._nl.meta[2]) - rebuilds0[label],
+                    f"ratio_{label}": float(runs[label].min() / runs["morton"].min()),
+                    f"ratio_{label}_median": float(np.median(runs[label] / runs["morton"]))})
+    return res
 
 
 def print_numbering(res: dict) -> None:
     print(f"scene: {res['particles']} discs ({res['scene']}); {res['repeats']} alternating runs of "
           f"{res['steps']} steps each, {res['threads']} thread(s), {res['clock']}")
-    for label, key in (("Morton numbering", "ms_per_step"), ("random numbering", "random_ms_per_step")):
-        print(f"{label:>17}: best {res[key]:.4f} ms/step, median {np.median(res[key + '_runs']):.4f}")
-    print(f"random / Morton: {res['ratio_random']:.3f} best over best, {res['ratio_random_median']:.3f} median of "
-          f"the per-round ratios")
+    for label, key in (("Morton numbering", ""), ("as packed", "packed_"), ("random numbering", "random_")):
+        print(f"{label:>17}: best {res[key + 'ms_per_step']:.4f} ms/step, median "
+              f"{np.median(res[key + 'ms_per_step_runs']):.4f}, neighbour rebuilds {res[key + 'neighbour_rebuilds']}")
+    for label in ("packed", "random"):
+        print(f"{label} / Morton: {res[f'ratio_{label}']:.3f} best over best, {res[f'ratio_{label}_median']:.3f} "
+              f"median of the per-round ratios")
 
 
 def _numbers(reduced, cell):
@@ -82,7 +93,8 @@ def locality_through_run(biaxial) -> list[dict]:
     artefact, an xarray Dataset): for each snapshot pair, the contacts of its first snapshot with the discs
     numbered along the curve of the run's first snapshot (a numbering kept through the run) and along the curve of
     that snapshot (a fresh one). Per pair: axial_strain, and for each numbering the median |number_i - number_j|
-    and the share of contacts farther apart than a pair block (contact.DISC_BLOCK discs)."""
+    and the shares of contacts farther apart than a pair block (contact.DISC_BLOCK discs: far) and than NEAR_GAP
+    numbers (a scale of the discs' neighbourhood along the curve, whatever the size of the scene: near_gap)."""
     from pipeline.dem.contact import DISC_BLOCK
     reduced, cell = biaxial["snapshot_reduced"].values, biaxial["snapshot_cell"].values
     kept = _numbers(reduced[0], cell[0])
@@ -95,6 +107,7 @@ def locality_through_run(biaxial) -> list[dict]:
             gap = np.abs(number[i] - number[j])
             row[f"{label}_median_gap"] = float(np.median(gap))
             row[f"{label}_far_share"] = float(np.mean(gap > DISC_BLOCK))
+            row[f"{label}_beyond_near_share"] = float(np.mean(gap > NEAR_GAP))
         rows.append(row)
     return rows
 
@@ -110,12 +123,17 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     with xr.open_dataset(a.biaxial) as ds:
         rows = locality_through_run(ds.load())
-    print("| axial strain | median gap, numbering of the first snapshot | fresh | contacts farther than a block, "
-          "first snapshot's numbering | fresh |")
-    print("|---|---|---|---|---|")
-    for r in rows[::max(1, a.every)] + ([rows[-1]] if (len(rows) - 1) % max(1, a.every) else []):
-        print(f"| {r['axial_strain']:.3f} | {r['kept_median_gap']:.0f} | {r['fresh_median_gap']:.0f} | "
-              f"{100 * r['kept_far_share']:.1f} % | {100 * r['fresh_far_share']:.1f} % |")
+    if not rows:
+        print(f"{a.biaxial}: no snapshot pairs", file=sys.stderr)
+        return 1
+    print("| axial strain | median gap: first snapshot's numbering / fresh | contacts farther than "
+          f"{NEAR_GAP} numbers | farther than a block |")
+    print("|---|---|---|---|")
+    every = max(1, a.every)
+    for r in rows[::every] + ([rows[-1]] if (len(rows) - 1) % every else []):
+        print(f"| {r['axial_strain']:.3f} | {r['kept_median_gap']:.0f} / {r['fresh_median_gap']:.0f} | "
+              f"{100 * r['kept_beyond_near_share']:.1f} / {100 * r['fresh_beyond_near_share']:.1f} % | "
+              f"{100 * r['kept_far_share']:.1f} / {100 * r['fresh_far_share']:.1f} % |")
     return 0
 
 

@@ -42,7 +42,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--config", default=str(ROOT / "configs" / "paper.yaml"), help="config (paper)")
     parser.add_argument("--packing", default=None,
                         help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
-    parser.add_argument("--no-sort", action="store_true", help="keep the particle order of the packing")
+    parser.add_argument("--no-sort", action="store_true",
+                        help="keep the particle order of the packing (the packing stage's numbering: placement order "
+                             "below packing.morton_numbering_min_particles discs, a Morton curve's from there on)")
     parser.add_argument("--skin", type=float, default=None, metavar="RATIO",
                         help="Verlet skin / d50 for both codes (default: the config's integration.skin_ratio)")
     parser.add_argument("--prefetch", choices=("auto", "on", "off"), default="auto",
@@ -310,6 +312,10 @@ def main(args) -> int:
         if on and args.vs_lammps:
             print(f"bench: {mode} cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
             return 2
+    if args.numbering and args.no_sort:
+        print("bench: --numbering sets the numbering itself (Morton, as packed, random): drop --no-sort",
+              file=sys.stderr)
+        return 2
     if args.sizes is not None and not args.scaling:
         print("bench: --sizes is for --scaling (a single run takes --particles)", file=sys.stderr)
         return 2

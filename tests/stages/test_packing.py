@@ -26,6 +26,10 @@ def _neighbour_gaps(positions, radii, side, reach=1.5):
     return np.abs(pairs[near, 1] - pairs[near, 0])
 
 
+class _Stop(Exception):
+    """Raised in place of the compaction: the stage's numbering is decided before it."""
+
+
 class TestNumberAlongCurve:
     def test_the_same_discs_in_curve_order(self):
         pos, radii, side = _gas(1500)
@@ -58,7 +62,26 @@ class TestStageNumbering:
         return out
 
     def test_default_threshold_is_above_the_paper_scene(self):
-        assert load_config("configs/paper.yaml").packing.morton_numbering_min_particles > 4000
+        paper = load_config("configs/paper.yaml")
+        assert paper.packing.morton_numbering_min_particles > paper.scene.particles
+
+    @pytest.mark.parametrize("threshold, along_curve", [(200, True), (201, False)])
+    def test_the_threshold_counts_the_discs(self, monkeypatch, threshold, along_curve):
+        """A scene of exactly the threshold's discs is numbered along the curve; one fewer is not (the
+        compaction is skipped: the numbering happens before it)."""
+        calls = []
+        monkeypatch.setattr(packing, "number_along_curve", lambda p, r, side: calls.append(len(r)) or (p, r))
+        def stop(*a, **k):
+            raise _Stop
+
+        monkeypatch.setattr(packing, "compact", stop)
+        cfg = load_config("configs/smoke.yaml")
+        cfg = cfg.model_copy(update={"scene": cfg.scene.model_copy(update={"particles": 200}),
+                                     "packing": cfg.packing.model_copy(
+                                         update={"morton_numbering_min_particles": threshold})})
+        with pytest.raises(_Stop):
+            packing.compute(cfg, {})
+        assert calls == ([200] if along_curve else [])
 
     def test_numbered_along_the_curve_only_from_the_threshold(self, packings):
         gaps = {}
