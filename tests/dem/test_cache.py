@@ -143,3 +143,62 @@ class TestLocator:
         assert cache._sources_hash() == cache.SOURCES_HASH
         (copy / name).write_text((copy / name).read_text() + " ")
         assert cache._sources_hash() != cache.SOURCES_HASH
+
+
+@pytest.mark.skipif(cache.fcntl is None, reason="file locks need POSIX fcntl")
+class TestLock:
+    """cache._locked: numba's index-and-data save and load under a lock on the folder's .lock file."""
+
+    class _CacheFile:  # what _locked reads of numba's IndexDataCacheFile
+        def __init__(self, folder):
+            self._cache_path = str(folder)
+
+    @pytest.fixture
+    def folder(self, tmp_path):
+        """A folder named as the package's are (the tests hold its .lock from an open file of their own: flock
+        conflicts between two open files, in one process too)."""
+        f = tmp_path / "pipeline.dem-0123456789"
+        f.mkdir()
+        return f
+
+    def _start(self, mode, folder, events, label):
+        """A thread running a method wrapped by _locked(mode) that appends label to events."""
+        import threading
+        method = cache._locked(lambda self: events.append(label), mode)
+        t = threading.Thread(target=method, args=(self._CacheFile(folder),), daemon=True)
+        t.start()
+        return t
+
+    @staticmethod
+    def _waits(t):
+        import time
+        time.sleep(0.5)  # without the lock the call is done in microseconds
+        return t.is_alive()
+
+    def test_a_save_waits_while_another_holds_the_lock(self, folder):
+        fcntl, events = cache.fcntl, []
+        with open(folder / ".lock", "a") as held:
+            fcntl.flock(held, fcntl.LOCK_EX)
+            t = self._start(fcntl.LOCK_EX, folder, events, "saved")
+            assert self._waits(t) and events == []
+        t.join(10)  # the lock is released when its file closes
+        assert events == ["saved"] and not t.is_alive()
+
+    def test_loads_share_the_lock_and_wait_for_a_save(self, folder):
+        fcntl, events = cache.fcntl, []
+        with open(folder / ".lock", "a") as held:
+            fcntl.flock(held, fcntl.LOCK_SH)  # another reader
+            self._start(fcntl.LOCK_SH, folder, events, "loaded").join(10)
+            assert events == ["loaded"]  # readers do not wait for each other
+            fcntl.flock(held, fcntl.LOCK_EX)  # now a writer
+            t = self._start(fcntl.LOCK_SH, folder, events, "loaded")
+            assert self._waits(t) and events == ["loaded"]
+        t.join(10)
+        assert events == ["loaded", "loaded"]
+
+    def test_folders_of_numbas_own_scheme_are_not_locked(self, tmp_path):
+        folder = tmp_path / "__pycache__"
+        folder.mkdir()
+        save = cache._locked(lambda self: "saved", cache.fcntl.LOCK_EX)
+        assert save(self._CacheFile(folder)) == "saved"
+        assert not (folder / ".lock").exists()
