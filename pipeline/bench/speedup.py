@@ -26,7 +26,7 @@ def bench_speedup(args, log=lambda m: None) -> dict:
     import numba
 
     from pipeline.dem import Simulation
-    from pipeline.dem.simulation import _MIN_PARTICLES_PER_THREAD as MIN_PARTICLES_PER_THREAD
+    from pipeline.dem.simulation import MIN_PARTICLES_PER_THREAD
 
     threads = int(args.threads)
     if threads < 2:

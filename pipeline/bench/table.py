@@ -19,7 +19,7 @@ import time
 
 import numba
 
-from pipeline.dem.simulation import _MIN_PARTICLES_PER_THREAD as MIN_PARTICLES_PER_THREAD
+from pipeline.dem.simulation import MIN_PARTICLES_PER_THREAD
 
 SIZES = (1000, 4000, 16000, 64000, 256000)
 LAMMPS_MAX = 256000

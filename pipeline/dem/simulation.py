@@ -78,7 +78,9 @@ _JUMP_FRACTION = 0.5     # a disc moving more than this fraction of its radius i
 _ENERGY_TOLERANCE = 0.1  # energy created in one block, as a fraction of the energy scale = instability
 
 
-_MIN_PARTICLES_PER_THREAD = 4096
+#: a block of steps runs on fewer threads than Simulation.threads if each would get fewer discs than this (a
+#: parallel region costs more than it saves on a small scene; public: the benchmarks size their scenes by it)
+MIN_PARTICLES_PER_THREAD = 4096
 # the Simulation's arrays (as _<name>) that _pack moves into one block with the neighbour list's: those of every step
 _PACKED = ("s", "img", "v", "w", "r", "inv_m", "inv_I", "F", "tq", "fpair", "tcp", "delta", "fn", "inc", "cdamp",
            "pair_scratch")
@@ -385,10 +387,10 @@ class Simulation:
         return self._check_energy(backup) if self.track_energy else self.measure()
 
     def _threads_used(self):
-        """Numba threads for the next block: self.threads, but 1 below _MIN_PARTICLES_PER_THREAD discs per
+        """Numba threads for the next block: self.threads, but 1 below MIN_PARTICLES_PER_THREAD discs per
         thread, where a parallel region (microseconds; far more on a busy machine) costs more than it saves.
         Results do not depend on it."""
-        t = min(int(self.threads), numba.config.NUMBA_NUM_THREADS, self.n_particles // _MIN_PARTICLES_PER_THREAD)
+        t = min(int(self.threads), numba.config.NUMBA_NUM_THREADS, self.n_particles // MIN_PARTICLES_PER_THREAD)
         return max(1, t)
 
     def _run_block(self, n, ctrl, backup):

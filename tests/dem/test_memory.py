@@ -117,7 +117,7 @@ class TestPack:
     def test_a_simulation_keeps_its_step_arrays_in_one_block(self, monkeypatch):
         from pipeline.dem import CellControl, ContactLaw, Simulation, simulation
         from .helpers import KN, KT, RHO, THICK, random_gas
-        monkeypatch.setattr(simulation, "_MIN_PARTICLES_PER_THREAD", 1)  # let 200 discs use 2 threads
+        monkeypatch.setattr(simulation, "MIN_PARTICLES_PER_THREAD", 1)  # let 200 discs use 2 threads
         pos, r, H = random_gas(200, seed=3)
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=1e-7)
         block = root(sim._s)

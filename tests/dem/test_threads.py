@@ -37,7 +37,7 @@ def _run(threads, friction=0.5):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 @pytest.mark.parametrize("friction", [0.5, 0.0], ids=["general build", "frictionless build"])
 def test_one_and_two_threads_bit_identical(monkeypatch, friction):
-    monkeypatch.setattr(simulation, "_MIN_PARTICLES_PER_THREAD", 1)  # really use 2 threads on this small scene
+    monkeypatch.setattr(simulation, "MIN_PARTICLES_PER_THREAD", 1)  # really use 2 threads on this small scene
     one, two = _run(1, friction), _run(2, friction)
     assert two.features().parallel and not one.features().parallel
     assert one.features().friction == (friction > 0)
