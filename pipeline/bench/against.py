@@ -58,13 +58,16 @@ def engine_at(rev: str):
 
 
 def alternate(sims: dict, control, steps: int, repeats: int, clock) -> dict:
-    """``repeats`` rounds; in each, every Simulation of ``sims`` (label -> Simulation), in order, runs ``steps``
-    steps in one call, timed by ``clock`` (s). Returns label -> [ms per step of each round]."""
+    """``repeats`` rounds; in each, every Simulation of ``sims`` (label -> Simulation) runs ``steps`` steps in one
+    call, timed by ``clock`` (s), the first one of a round taking turns (round k starts with the (k mod n)-th), so
+    no Simulation always runs first, right after another's data went through the caches. Returns label -> [ms per
+    step of each round], rounds in order."""
     runs = {label: [] for label in sims}
-    for _ in range(repeats):
-        for label, sim in sims.items():
+    labels = list(sims)
+    for k in range(repeats):
+        for label in labels[k % len(labels):] + labels[:k % len(labels)]:
             t0 = clock()
-            sim.run(steps, control, record_every=steps)
+            sims[label].run(steps, control, record_every=steps)
             runs[label].append((clock() - t0) / steps * 1e3)
     return runs
 
