@@ -68,8 +68,8 @@ def add_arguments(parser) -> None:
                         help="time --threads T (2 or more) against one thread in one process, alternating, and "
                              "compare their final states (speedup.py)")
     parser.add_argument("--numbering", action="store_true",
-                        help="time the discs numbered along a Morton curve against a random numbering (a packing's "
-                             "placement order) in one process, alternating (numbering.py)")
+                        help="time the scene's discs numbered along a Morton curve, as packed, and in a random "
+                             "numbering (what a placement at random gives) in one process, alternating (numbering.py)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="best of this many timed runs of --steps steps (3): ours continues the same run, "
                              "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
