@@ -82,10 +82,7 @@ def print_numbering(res: dict) -> None:
 def _numbers(reduced, cell):
     """number[p] of each disc along the Morton curve of its positions (reduced (N, 2), cell (2, 2))."""
     from pipeline.dem.space import spatial_order
-    order = spatial_order(reduced @ np.asarray(cell).T, cell)
-    number = np.empty(len(order), np.int64)
-    number[order] = np.arange(len(order))
-    return number
+    return np.argsort(spatial_order(reduced @ np.asarray(cell).T, cell))  # the inverse of the curve's order
 
 
 def locality_through_run(biaxial) -> list[dict]:
