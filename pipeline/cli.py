@@ -129,6 +129,8 @@ def _cmd_dvc_yaml(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pipeline import share_numba_cache
+    share_numba_cache()  # before any stage imports numba: `all` and `dvc repro` reuse the tests' builds
     from pipeline.artefacts import ArtefactError
     from pipeline.config import ConfigError
     args = _parser().parse_args(argv)

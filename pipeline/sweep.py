@@ -96,6 +96,7 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from pipeline import share_numba_cache
 from pipeline.config import ConfigError, PipelineConfig, Section, format_errors, load_config, read_yaml_mapping
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -321,7 +322,7 @@ def run_variant(base: str, overrides: list[str], results_root: str, log_path: st
     """One variant, in a worker process: exactly ``python -m pipeline all --config BASE --set ...``
     (Graph of stages.STAGES, up to the last stage, under the folder lock), with the sweep's
     shared cache.  The stage log goes to ``log_path``.  Returns its metrics and what it did."""
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO_ROOT / ".numba_cache"))
+    share_numba_cache()
     from pipeline.graph import Graph
     from pipeline.lock import folder_lock
     from stages import STAGES
@@ -388,7 +389,7 @@ def main(args) -> int:
             print(" ".join(_shell_quote(c) for c in serial_command(sweep, v, args.results, "python")), flush=True)
         return 0
     _describe_plan(sweep)
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO_ROOT / ".numba_cache"))
+    share_numba_cache()
     from distributed import Client, LocalCluster
 
     cluster = None

@@ -1,10 +1,11 @@
-import os
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
-os.environ.setdefault("NUMBA_CACHE_DIR", str(REPO / ".numba_cache"))
+from pipeline import share_numba_cache  # noqa: E402
+
+share_numba_cache()  # the test processes share one folder of compiled builds, with `all` and CI
 
 import subprocess  # noqa: E402
 

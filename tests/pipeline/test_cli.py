@@ -92,3 +92,27 @@ class TestDvcYaml:
     def test_committed_dvc_yaml_is_current(self):
         r = cli("dvc-yaml", "--check")
         assert r.returncode == 0, r.stderr
+
+
+class TestNumbaCache:
+    """`python -m pipeline` files numba's builds where the tests and CI do, unless NUMBA_CACHE_DIR is set."""
+
+    PROBE = ("import sys; from pipeline.cli import main; main(['status', '--config', 'configs/smoke.yaml', "
+             "'--results', sys.argv[1]]); import numba; print(numba.config.CACHE_DIR)")
+
+    def _cache_dir(self, tmp_path, env_value):
+        import os
+        env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+        if env_value is not None:
+            env["NUMBA_CACHE_DIR"] = env_value
+        r = subprocess.run([sys.executable, "-c", self.PROBE, str(tmp_path)], cwd=REPO, env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip().splitlines()[-1]
+
+    def test_default_is_the_repositorys_shared_folder(self, tmp_path):
+        assert self._cache_dir(tmp_path, None) == str(REPO / ".numba_cache")
+
+    def test_a_set_variable_is_kept(self, tmp_path):
+        mine = str(tmp_path / "my_cache")
+        assert self._cache_dir(tmp_path, mine) == mine
