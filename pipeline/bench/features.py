@@ -99,7 +99,7 @@ def bench_features(args, log=lambda m: None) -> dict:
     for r in rows:
         r["pair_cost_vs_paper_law"] = r["pair_specialised_us"] / full
     return dict(particles=n, steps=int(args.steps), repeats=int(args.repeats),
-                threads=int(args.threads), scene=how, listed_pairs=int(frozen._nl.n_pairs), variants=rows)
+                threads=int(args.threads), scene=how, listed_pairs=frozen.listed_pairs, variants=rows)
 
 
 def _time_pair_kernel(sim, law, track, kernels, calls):

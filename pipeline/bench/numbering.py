@@ -51,7 +51,7 @@ def bench_numbering(args, log=lambda m: None) -> dict:
         log(f"[bench] warm-up ({label} numbering)")
         sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
         sims[label] = sim
-    rebuilds0 = {label: int(sim._nl.meta[2]) for label, sim in sims.items()}
+    rebuilds0 = {label: sim.neighbour_rebuilds for label, sim in sims.items()}
     threads = sims["morton"]._threads_used()
     clock = time.thread_time if threads == 1 else time.perf_counter
     runs = {label: np.array(r) for label, r in alternate(sims, control, int(args.steps), int(args.repeats),
@@ -59,10 +59,10 @@ def bench_numbering(args, log=lambda m: None) -> dict:
     res = dict(particles=n, steps=int(args.steps), repeats=int(args.repeats), threads=threads, scene=how,
                clock="thread CPU time" if clock is time.thread_time else "wall clock",
                ms_per_step=float(runs["morton"].min()), ms_per_step_runs=runs["morton"].tolist(),
-               neighbour_rebuilds=int(sims["morton"]._nl.meta[2]) - rebuilds0["morton"])
+               neighbour_rebuilds=sims["morton"].neighbour_rebuilds - rebuilds0["morton"])
     for label in ("packed", "random"):
         res.update({f"{label}_ms_per_step": float(runs[label].min()), f"{label}_ms_per_step_runs": runs[label].tolist(),
-                    f"{label}_neighbour_rebuilds": int(sims[label]._nl.meta[2]) - rebuilds0[label],
+                    f"{label}_neighbour_rebuilds": sims[label].neighbour_rebuilds - rebuilds0[label],
                     f"ratio_{label}": float(runs[label].min() / runs["morton"].min()),
                     f"ratio_{label}_median": float(np.median(runs[label] / runs["morton"]))})
     return res

@@ -248,7 +248,7 @@ def bench(args, log=lambda m: None) -> dict:
     if args.warmup > 0:
         sim.run(args.warmup, control, record_every=args.warmup)
     t_warm = time.perf_counter() - t0
-    rb0 = int(sim._nl.meta[2])
+    rb0 = sim.neighbour_rebuilds
     dm0 = sim.displacement_measures
     repeats = int(args.repeats)
     ours, theirs = [], []
@@ -265,8 +265,8 @@ def bench(args, log=lambda m: None) -> dict:
     res = dict(particles=n, steps=int(args.steps), threads=int(sim.threads), build=sim.features().tag,
                track_energy=sim.track_energy, repeats=repeats, ms_per_step=el / args.steps * 1e3,
                particle_steps_per_s=n * args.steps / el, ms_per_step_runs=[x * 1e3 for x in ours],
-               ns_per_pair=el / args.steps / max(1, sim._nl.n_pairs) * 1e9, pairs=sim._nl.n_pairs,
-               contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=int(sim._nl.meta[2]) - rb0,
+               ns_per_pair=el / args.steps / max(1, sim.listed_pairs) * 1e9, pairs=sim.listed_pairs,
+               contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=sim.neighbour_rebuilds - rb0,
                displacement_measures=sim.displacement_measures - dm0,
                warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
                peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,

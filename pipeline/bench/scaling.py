@@ -102,7 +102,7 @@ def bench_scaling(args, log=lambda m: None) -> dict:
         sims[n] = bench_simulation(Simulation, cfg, scenes[n], args)
         log(f"[bench] {n} discs: warm-up")
         sims[n].run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
-    rb0 = {n: int(sim._nl.meta[2]) for n, sim in sims.items()}
+    rb0 = {n: sim.neighbour_rebuilds for n, sim in sims.items()}
     lammps = None
     if args.vs_lammps:
         from stages.biaxial import loading_schedule
@@ -114,8 +114,8 @@ def bench_scaling(args, log=lambda m: None) -> dict:
     log(f"[bench] {args.repeats} rounds of {args.steps} steps at each of {len(sims)} sizes")
     runs = time_rounds(sims, control, int(args.steps), int(args.repeats), clock, lammps)
     total = int(args.steps) * int(args.repeats)
-    work = {n: dict(pairs_per_disc=sim._nl.n_pairs / sim.n_particles,
-                    rebuilds_per_1000_steps=(int(sim._nl.meta[2]) - rb0[n]) * 1000.0 / total,
+    work = {n: dict(pairs_per_disc=sim.listed_pairs / sim.n_particles,
+                    rebuilds_per_1000_steps=(sim.neighbour_rebuilds - rb0[n]) * 1000.0 / total,
                     engine_bytes_per_disc=engine_bytes(sim) / sim.n_particles, scene=how[n])
             for n, sim in sims.items()}
     res = summarise(runs, work)

@@ -287,6 +287,16 @@ class Simulation:
         return self._s.shape[0]
 
     @property
+    def neighbour_rebuilds(self):
+        """Builds of the neighbour list so far: the first (at construction), then every rebuild of a run."""
+        return int(self._nl.meta[2])
+
+    @property
+    def listed_pairs(self):
+        """Pairs in the neighbour list now: the contacts and the pairs within the skin."""
+        return self._nl.n_pairs
+
+    @property
     def time(self):
         return self._time_origin + (self.step - self._step_origin) * self.dt
 
@@ -419,7 +429,9 @@ class Simulation:
             if code == ERR_OVERFLOW:
                 # redo the block with a bigger list: the same results as a run that started with it (sums run
                 # over blocks of first discs and open pairs add nothing, so the list's capacity does not matter)
+                builds = self.neighbour_rebuilds
                 self._nl = grow(self._nl, self._s, self._img, self._r, self._H)
+                self._nl.meta[2] += builds  # grow's build is one more, not the first
                 self._alloc_pair_work()
                 self._pack()
                 self._static_forces()

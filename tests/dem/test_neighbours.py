@@ -116,6 +116,25 @@ def test_overflow_flag_and_grow():
     assert big.capacity > nl.capacity and _listed(big) == _listed(nl)
 
 
+def test_simulation_counts_its_list_builds_through_growths():
+    """Simulation.neighbour_rebuilds: 1 at construction, then +1 per rebuild, and a growth after an overflow
+    (a compressed gas outgrows its list) keeps counting instead of starting again at 1."""
+    pos, r, H = random_gas(300, solid_fraction=0.3, seed=5)
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5, local_damping=0.1),
+                     dt=1e-6, skin=0.2e-3)
+    assert sim.neighbour_rebuilds == 1
+    assert sim.listed_pairs == len(nb.brute_force_pairs(sim._s, r, sim.cell, sim.skin))
+    ctrl = CellControl(("strain", "strain"), strain_rate=(40.0, 40.0))
+    counts, grew = [1], 0
+    for _ in range(8):
+        cap = sim._nl.capacity
+        sim.run(500, ctrl, record_every=500)
+        grew += sim._nl.capacity > cap
+        counts.append(sim.neighbour_rebuilds)
+    assert grew >= 1 and counts[-1] > 10
+    assert all(b > a for a, b in zip(counts, counts[1:]))  # every block rebuilt, so every count is higher
+
+
 def test_list_stays_valid_through_rebuilds_on_deforming_sheared_cell():
     pos, r, H = random_gas(120, solid_fraction=0.5, seed=3)
     H = H.copy()
