@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from .run import ROOT, _cache_dir, bench_config, bench_simulation, build_scene, loading_control
+from .run import ROOT, _cache_dir, bench_config, bench_simulation, build_scene, loading_control, mark_used, \
+    prune_bench_cache
 
 ENGINE = "pipeline/dem"
 
@@ -46,6 +47,8 @@ def engine_at(rev: str):
     base = _cache_dir() / "engines" / sha
     pkg = base / name
     pkg.mkdir(parents=True, exist_ok=True)
+    mark_used(base)
+    prune_bench_cache()
     for f in files:
         text = _git("show", f"{sha}:{f}")
         dest = pkg / f[len(ENGINE) + 1:]

@@ -6,7 +6,8 @@ Scene (the paper's grading and contact law, configs/paper.yaml unless --config):
     (:func:`tile_state`: the same periodic medium, contacts and tangential springs copied);
   * any other N (e.g. 1000): packed and consolidated at N with the project's packing and
     consolidation stages (slow: minutes), cached in ~/.cache/dem-bench/ ($XDG_CACHE_HOME) for later runs,
-    under a name that carries a hash of the config and of those stages' code (a change makes a new one).
+    under a name that carries a hash of the config and of those stages' code (a change makes a new one;
+    :func:`prune_bench_cache` deletes all but the most recently used ones).
 Particles are then renumbered along a Morton curve (:func:`pipeline.dem.space.spatial_order`) so
 that neighbours are close in memory (``--no-sort`` keeps the stage's order).
 
@@ -22,7 +23,10 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
+import re
 import resource
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -127,8 +131,59 @@ def _state_from_dataset(path):
 
 
 def _cache_dir() -> Path:
-    import os
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "dem-bench"
+
+
+#: what the bench cache keeps: the KEEP_PACKINGS most recently used packings of each config name and size (a
+#: packing's name carries the hash of the config and of the stages' code, so an edit leaves the old one unread),
+#: and the KEEP_ENGINES most recently used other revisions' engines (--against; ~10 MB each, compiled)
+KEEP_PACKINGS = 2
+KEEP_ENGINES = 4
+_CACHED_PACKING = re.compile(r"(?P<name>.+)_consolidation_(?P<n>\d+)_[0-9a-f]{10}\.nc")
+_ENGINE_COMMIT = re.compile(r"[0-9a-f]{40}")
+
+
+def mark_used(path: Path) -> None:
+    """Set path's time stamp to now: prune_bench_cache keeps the most recently used."""
+    try:
+        os.utime(path)
+    except OSError:  # gone meanwhile (another process's prune): nothing to keep
+        pass
+
+
+def prune_bench_cache(root: Path | None = None, numba_root: str | None = None) -> list[Path]:
+    """Delete what the bench cache (root: _cache_dir()) holds beyond KEEP_PACKINGS and KEEP_ENGINES, the least
+    recently used first (mark_used), with the deleted engines' compiled code under numba_root ($NUMBA_CACHE_DIR if
+    not given: an engine copy files it there, as dem_at_<commit[:12]>-<hash>/). Returns the paths deleted."""
+    root = _cache_dir() if root is None else Path(root)
+    numba_root = os.environ.get("NUMBA_CACHE_DIR") if numba_root is None else numba_root
+    gone = []
+    groups: dict[tuple, list[Path]] = {}
+    for f in (root.glob("*_consolidation_*.nc") if root.is_dir() else ()):
+        m = _CACHED_PACKING.fullmatch(f.name)
+        if m:
+            groups.setdefault((m["name"], m["n"]), []).append(f)
+    for files in groups.values():
+        gone += sorted(files, key=_stamp, reverse=True)[KEEP_PACKINGS:]
+    engines = root / "engines"
+    old = sorted((d for d in (engines.iterdir() if engines.is_dir() else ()) if _ENGINE_COMMIT.fullmatch(d.name)),
+                 key=_stamp, reverse=True)[KEEP_ENGINES:]
+    gone += old
+    if numba_root and Path(numba_root).is_dir():
+        gone += [d for sha in old for d in Path(numba_root).glob(f"dem_at_{sha.name[:12]}-*")]
+    for p in gone:
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+    return gone
+
+
+def _stamp(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return 0.0
 
 
 def _packing_fingerprint(cfg) -> str:
@@ -145,6 +200,9 @@ def _consolidated_state(cfg, n: int, packing: str | None, log):
     """(state dict, how) of a consolidated packing whose size divides n as N0 k^2 (see module docstring)."""
     path = Path(packing) if packing else ROOT / "results" / cfg.name / "consolidation.nc"
     cached = _cache_dir() / f"{cfg.name}_consolidation_{n}_{_packing_fingerprint(cfg)}.nc"
+    if cached.exists():
+        mark_used(cached)
+    prune_bench_cache()
     for src in (path, cached):
         if src.exists():
             st = _state_from_dataset(src)

@@ -148,3 +148,79 @@ def test_a_bad_skin_is_refused_before_any_work(capsys):
         assert run.main(p.parse_args(["--skin", bad, "--particles", "7"])) == 1
         err = capsys.readouterr().err
         assert f"--skin {float(bad)}" in err and why in err, err
+
+
+class TestPruneBenchCache:
+    """The bench cache keeps the most recently used packings of each config and size, and engines."""
+
+    @staticmethod
+    def _touch(path, age_s, is_dir=False):
+        import os
+        import time
+        if is_dir:
+            path.mkdir(parents=True)
+            (path / "f.py").write_text("x")
+        else:
+            path.write_bytes(b"nc")
+        t = time.time() - age_s
+        os.utime(path, (t, t))
+
+    def test_keeps_the_newest_of_each_size_and_engine_and_their_compiled_code(self, tmp_path):
+        root, nroot = tmp_path / "dem-bench", tmp_path / "numba"
+        root.mkdir()
+        nroot.mkdir()
+        for k, age in enumerate([30, 10, 20]):  # three packings of 1000 discs, one of 9000, another config's
+            self._touch(root / f"paper_consolidation_1000_{k:010x}.nc", age)
+        self._touch(root / f"paper_consolidation_9000_{9:010x}.nc", 99)
+        self._touch(root / f"smoke_consolidation_1000_{7:010x}.nc", 99)
+        self._touch(root / "notes.txt", 999)  # not the cache's: left alone
+        shas = [f"{k:x}" * 40 for k in range(1, 7)]
+        for k, sha in enumerate(shas):  # six engines, the first the newest
+            self._touch(root / "engines" / sha, 10 * k, is_dir=True)
+            self._touch(nroot / f"dem_at_{sha[:12]}-0123456789", 10 * k, is_dir=True)
+        self._touch(nroot / "pipeline.dem-0123456789", 999, is_dir=True)  # this engine's: not the bench's
+        gone = run.prune_bench_cache(root, str(nroot))
+        left = sorted(p.name for p in root.iterdir())
+        assert left == ["engines", "notes.txt", f"paper_consolidation_1000_{1:010x}.nc",
+                        f"paper_consolidation_1000_{2:010x}.nc", f"paper_consolidation_9000_{9:010x}.nc",
+                        f"smoke_consolidation_1000_{7:010x}.nc"]
+        assert sorted(p.name for p in (root / "engines").iterdir()) == sorted(shas[:run.KEEP_ENGINES])
+        assert sorted(p.name for p in nroot.iterdir()) == sorted(
+            [f"dem_at_{s[:12]}-0123456789" for s in shas[:run.KEEP_ENGINES]] + ["pipeline.dem-0123456789"])
+        assert len(gone) == 1 + 2 * (len(shas) - run.KEEP_ENGINES)
+
+    def test_an_engine_in_use_is_marked_and_kept(self, tmp_path, monkeypatch):
+        from pipeline.bench import against
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+        import os
+        import time
+        engines = tmp_path / "dem-bench" / "engines"
+        head = against._git("rev-parse", "HEAD").strip()
+        against.engine_at("HEAD")  # its copy made, with what it compiled; then made the oldest
+        compiled = next((engines / head).iterdir()) / "__pycache__" / "kernel.nbi"
+        compiled.parent.mkdir(exist_ok=True)
+        compiled.write_bytes(b"")
+        os.utime(engines / head, (time.time() - 999,) * 2)
+        for k in range(run.KEEP_ENGINES + 2):  # newer than HEAD's copy, without the mark of its use
+            self._touch(engines / (f"{k + 1:x}" * 40), 1, is_dir=True)
+        against.engine_at("HEAD")
+        assert compiled.exists()
+        assert len(list(engines.iterdir())) == run.KEEP_ENGINES
+
+    def test_a_packing_in_use_is_marked_and_kept(self, tmp_path, monkeypatch):
+        from pipeline.config import load_config
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+        monkeypatch.setattr(run, "_state_from_dataset", lambda path: {"radii": np.ones(1000)})
+        cfg = load_config("configs/paper.yaml")
+        root = tmp_path / "dem-bench"
+        root.mkdir()
+        mine = root / f"paper_consolidation_1000_{run._packing_fingerprint(cfg)}.nc"
+        self._touch(mine, 999)
+        for k in range(run.KEEP_PACKINGS):  # newer ones of the same size, from other versions of the stages
+            self._touch(root / f"paper_consolidation_1000_{k:010x}.nc", 1)
+        st, how = run._consolidated_state(cfg, 1000, str(tmp_path / "no-such.nc"), lambda m: None)
+        assert mine.exists() and str(mine) in how
+        assert len(list(root.glob("paper_consolidation_1000_*.nc"))) == run.KEEP_PACKINGS
+
+    def test_a_missing_cache_is_nothing_to_prune(self, tmp_path):
+        assert run.prune_bench_cache(tmp_path / "none", str(tmp_path / "none2")) == []
