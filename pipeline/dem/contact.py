@@ -124,7 +124,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
             sums = _pair_range(
                 k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, -1,
-                inc)  # own_hi = -1: no scatter; the last argument (pneed) is read only without store
+                first_bad[:0])  # own_hi = -1: no scatter; the last argument (pneed) is read only without store
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)
@@ -213,8 +213,9 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
     SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order); a parallel
     build does so with own_hi >= 0, for the discs below own_hi only (the discs of the calling thread:
-    integrate._forces_kick_owned), and not at all with own_hi = -1; it then stores the forces of the pairs with
-    pneed[k] != 0 only (those that another disc's gather reads; all of them with store).
+    integrate._forces_kick_owned), and not at all with own_hi = -1; it then stores the forces of the pairs listed
+    in pneed only (those that another disc's gather reads; all of them with store). pneed: int64, the pairs in
+    ascending order, then NO_PAIR to its end (integrate._owned_discs).
 
     In chunks of PAIR_CHUNK pairs, three passes over a chunk, with scr (N_SCRATCH, chunk) between them:
     _gather_pairs loads each pair's disc data (indirect loads: scalar code), _contact_law applies the law to
@@ -233,6 +234,8 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     fx, fy, efr, evn, evt, tc, ov, fnr = scr[S_FX], scr[S_FY], scr[S_EFR], scr[S_EVN], scr[S_EVT], scr[S_TC], \
         scr[S_OV], scr[S_FN]
     chunk = scr.shape[1]  # PAIR_CHUNK from pair_scratch; the rows' own length, so no chunk can overrun them
+    listed = not SCATTER and not store and own_hi >= 0  # store the listed pairs' forces only
+    q = np.searchsorted(pneed, k0) if listed else 0  # the first listed pair of the range
     for c0 in range(k0, k1, chunk):
         n = min(chunk, k1 - c0)
         _gather_pairs(c0, n, k1, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
@@ -241,9 +244,34 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
                      tc, ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
         m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _add_pairs(
             c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc, F_, tq,
-            beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, pneed, m00, m01, m10, m11, e_fr,
+            beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, m00, m01, m10, m11, e_fr,
             e_vn, e_vt, bad)
+        if listed:
+            q = _store_listed(c0, n, q, pneed, fx, fy, tc, fpair_, tcp, inc)
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad
+
+
+#: pneed's entries after its last listed pair: above every pair index, so a walk along the list stops there
+NO_PAIR = np.iinfo(np.int64).max
+
+
+def _store_listed(c0, n, q, pneed, fx, fy, tc, fpair_, tcp, inc):
+    """fpair, tcp of the listed pairs pneed[q], pneed[q + 1], ... below c0 + n (the chunk c0 <= k < c0 + n just
+    added up: its rows fx, fy, tc are still in the scratch), as _add_pairs stores them; returns the next q.
+    A loop over the listed pairs alone (~1.5 % of them at 64000 discs on two threads), not a test of every pair
+    in _add_pairs."""
+    end = c0 + n
+    while pneed[q] < end:
+        k = pneed[q]
+        c = k - c0
+        fpair_[k + k] = fx[c]
+        fpair_[k + k + 1] = fy[c]
+        if FRICTION:
+            tcp[k] = tc[c]
+        elif inc[k] == 0:
+            tcp[k] = 0.0
+        q += 1
+    return q
 
 
 def _gather_pairs(c0, n, k_end, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
@@ -375,7 +403,7 @@ def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp,
 
 
 def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc,
-               F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, pneed, m00, m01, m10,
+               F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, m00, m01, m10,
                m11, e_fr, e_vn, e_vt, bad):
     """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: the moment sums M_ab += f_a d_b,
     the energy sums and the first bad pair (a contact whose overlap delta exceeds overlap_frac * rmin) carried
@@ -383,8 +411,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
     j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
     Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
     for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
-    without, only what a parallel build's force gather reads (fpair, tcp of the pairs with pneed[k] != 0), and
-    nothing in a serial build:
+    without, none (a parallel build then stores what its force gather reads after this pass: _store_listed):
     they are read only after a block of steps (records, state, snapshots), so the step loop stores them on
     its last step (against storing every step, measured 5 % of the step at 4000 discs, 8 % at 64000 and
     17 % at 256000, where the pair arrays are streamed from memory: README).
@@ -402,7 +429,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
         k = base + c
         fxc = fx[c]
         fyc = fy[c]
-        if store or not SCATTER and pneed[k] != 0:
+        if store:
             kx = k + k
             fpair_[kx] = fxc
             fpair_[kx + one] = fyc

@@ -44,7 +44,7 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
-                      ERR_OVERLAP, FRICTION, N_PART, OK, SCATTER, SWITCHES, _set_blocks)
+                      ERR_OVERLAP, FRICTION, NO_PAIR, N_PART, OK, SCATTER, SWITCHES, _set_blocks)
 from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
                          rebuild_excluded, shift_pairs)
 
@@ -341,7 +341,8 @@ def _owned_discs(npair, pi, csr_start, csr_ent, sets, dstart, dlist, pneed):
     disc p of set t is deferred iff some pair of p has a first disc below lo_t, the set's first disc (that pair
     is another set's); p's CSR row is in key order, so its first pair has the smallest first disc.
     dlist[dstart[c]:dstart[c + 1]] = the deferred discs of chunk c (dstart: (n_blocks + 1,)), in order;
-    pneed[k] = 1 for the pairs of deferred discs (whose forces their gather reads), else 0."""
+    pneed (>= npair + 1,) int64 = the pairs of deferred discs (whose forces their gather reads) in ascending order,
+    then contact.NO_PAIR to its end (the pair pass walks it: contact._store_listed)."""
     n = dlist.shape[0]
     n_blocks = dstart.shape[0] - 1
     pneed[:npair] = 0
@@ -359,6 +360,14 @@ def _owned_discs(npair, pi, csr_start, csr_ent, sets, dstart, dlist, pneed):
                     for e in range(csr_start[p], csr_start[p + 1]):
                         pneed[csr_ent[e] >> 1] = 1
     dstart[n_blocks] = m
+    # the marks compacted into the list in place (the q-th listed pair k has k >= q, so no mark is overwritten
+    # before it is read)
+    q = 0
+    for k in range(npair):
+        if pneed[k] != 0:
+            pneed[q] = k
+            q += 1
+    pneed[q:] = NO_PAIR
 
 
 def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, tq, v, w, inv_m, inv_I, r,
@@ -530,7 +539,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     n_own = 0 if SCATTER else s.shape[0]
     dstart = np.empty(n_blocks + 1 if n_own else 0, np.int64)
     dlist = np.empty(n_own, np.int64)
-    pneed = np.empty(pi.shape[0] if n_own else 0, np.uint8)
+    pneed = np.empty(pi.shape[0] + 1 if n_own else 0, np.int64)
     mixed = np.empty(n_blocks if n_own else 0, np.int64)
     eterm = np.empty((n_own if ENERGY and DAMPING else 0, 3))
     if not SCATTER:

@@ -145,8 +145,8 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
         return njit(cache=cache, parallel=features.parallel and has_prange, error_model="numpy")(f)
 
     # leaves first: a kernel's callees are looked up in its globals when numba compiles it
-    for name in ("_gather_pairs", "_contact_law", "_add_pairs", "_pair_range", "pair_scratch", "_zero_forces",
-                 "_finalise_torques", "_block_pairs", "_store_sums", "_combine_blocks", "_set_blocks"):
+    for name in ("_gather_pairs", "_contact_law", "_add_pairs", "_store_listed", "_pair_range", "pair_scratch",
+                 "_zero_forces", "_finalise_torques", "_block_pairs", "_store_sums", "_combine_blocks", "_set_blocks"):
         g_contact[name] = g_integrate[name] = jit(getattr(contact, name), g_contact)
     pair_forces_into = jit(contact._pair_forces_into, g_contact, True)
     g_contact["_pair_forces_into"] = pair_forces_into

@@ -13,7 +13,7 @@ from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation
 from pipeline.dem import simulation
 from pipeline.dem import integrate
-from pipeline.dem.contact import DISC_BLOCK, _set_blocks
+from pipeline.dem.contact import DISC_BLOCK, NO_PAIR, _set_blocks
 from pipeline.dem.kernels import Features, step_kernels
 
 from .helpers import KN, KT, RHO, THICK, assert_same_state, random_gas
@@ -150,9 +150,9 @@ def _partition_by_brute_force(nl, n, sets):
 def _owned_by_python(sim, sets):
     nl, n = sim._nl, sim.n_particles
     n_blocks = -(-n // DISC_BLOCK)
-    dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
+    dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i) + 1, 7, np.int64)
     integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
-    return dstart, dlist[:dstart[-1]], pneed[:nl.n_pairs]
+    return dstart, dlist[:dstart[-1]], pneed
 
 
 class TestOwnedDiscs:
@@ -168,12 +168,12 @@ class TestOwnedDiscs:
         nl, n = sim._nl, len(r)
         n_blocks = -(-n // DISC_BLOCK)
         compiled = step_kernels(Features(parallel=True)).run_block.py_func.__globals__["owned_discs"]
-        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i), 7, np.uint8)
+        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i) + 1, 7, np.int64)
         compiled(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
         want = _owned_by_python(sim, sets)
         np.testing.assert_array_equal(dstart, want[0])
         np.testing.assert_array_equal(dlist[:dstart[-1]], want[1])
-        np.testing.assert_array_equal(pneed[:nl.n_pairs], want[2])
+        np.testing.assert_array_equal(pneed, want[2])
         assert dstart[-1] > 0
 
     @pytest.mark.parametrize("sets", [1, 2, 3, 4])
@@ -186,7 +186,10 @@ class TestOwnedDiscs:
         dstart, dlist, pneed = _owned_by_python(sim, sets)
         want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, sets)
         np.testing.assert_array_equal(dlist, want)
-        np.testing.assert_array_equal(pneed, need)
+        # the needed pairs in ascending order, then NO_PAIR to the end (the pair pass walks the list)
+        listed = np.flatnonzero(need)
+        np.testing.assert_array_equal(pneed[:len(listed)], listed)
+        assert np.all(pneed[len(listed):] == NO_PAIR) and len(pneed) > len(listed)
         for c in range(n_blocks):  # each chunk's slice holds its own deferred discs
             got = dlist[dstart[c]:dstart[c + 1]]
             assert np.all(got // DISC_BLOCK == c)
