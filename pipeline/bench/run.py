@@ -140,7 +140,7 @@ def _cache_dir() -> Path:
 KEEP_PACKINGS = 2
 KEEP_ENGINES = 4
 _CACHED_PACKING = re.compile(r"(?P<name>.+)_consolidation_(?P<n>\d+)_[0-9a-f]{10}\.nc")
-_ENGINE_COMMIT = re.compile(r"[0-9a-f]{40}")
+_ENGINE_COMMIT = re.compile(r"[0-9a-f]{40}|[0-9a-f]{64}")  # SHA-1 or SHA-256 object names
 
 
 def mark_used(path: Path) -> None:
@@ -170,7 +170,8 @@ def prune_bench_cache(root: Path | None = None, numba_root: str | None = None) -
                  key=_stamp, reverse=True)[KEEP_ENGINES:]
     gone += old
     if numba_root and Path(numba_root).is_dir():
-        gone += [d for sha in old for d in Path(numba_root).glob(f"dem_at_{sha.name[:12]}-*")]
+        # this engine's naming (dem_at_<commit[:12]>-<hash>), and numba's own path-based one for a copy made before it
+        gone += [d for sha in old for d in Path(numba_root).glob(f"dem_at_{sha.name[:12]}[-_]*")]
     for p in gone:
         if p.is_dir():
             shutil.rmtree(p, ignore_errors=True)
@@ -200,8 +201,9 @@ def _consolidated_state(cfg, n: int, packing: str | None, log):
     """(state dict, how) of a consolidated packing whose size divides n as N0 k^2 (see module docstring)."""
     path = Path(packing) if packing else ROOT / "results" / cfg.name / "consolidation.nc"
     cached = _cache_dir() / f"{cfg.name}_consolidation_{n}_{_packing_fingerprint(cfg)}.nc"
-    if cached.exists():
-        mark_used(cached)
+    for src in (path, cached):  # a cached packing about to be read (--packing may name one too): the prune keeps it
+        if src.exists() and src.resolve().parent == _cache_dir().resolve():
+            mark_used(src)
     prune_bench_cache()
     for src in (path, cached):
         if src.exists():

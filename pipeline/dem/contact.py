@@ -124,7 +124,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
             sums = _pair_range(
                 k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
                 kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, -1,
-                first_bad[:0])  # own_hi = -1: no scatter; the last argument (pneed) is read only without store
+                first_bad[:0])  # own_hi = -1: no scatter, and the list of needed pairs (pneed, empty here) is not read
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)

@@ -178,6 +178,7 @@ class TestPruneBenchCache:
         for k, sha in enumerate(shas):  # six engines, the first the newest
             self._touch(root / "engines" / sha, 10 * k, is_dir=True)
             self._touch(nroot / f"dem_at_{sha[:12]}-0123456789", 10 * k, is_dir=True)
+        self._touch(nroot / f"dem_at_{shas[-1][:12]}_{'e' * 40}", 0, is_dir=True)  # numba's own naming, evicted
         self._touch(nroot / "pipeline.dem-0123456789", 999, is_dir=True)  # this engine's: not the bench's
         gone = run.prune_bench_cache(root, str(nroot))
         left = sorted(p.name for p in root.iterdir())
@@ -187,7 +188,7 @@ class TestPruneBenchCache:
         assert sorted(p.name for p in (root / "engines").iterdir()) == sorted(shas[:run.KEEP_ENGINES])
         assert sorted(p.name for p in nroot.iterdir()) == sorted(
             [f"dem_at_{s[:12]}-0123456789" for s in shas[:run.KEEP_ENGINES]] + ["pipeline.dem-0123456789"])
-        assert len(gone) == 1 + 2 * (len(shas) - run.KEEP_ENGINES)
+        assert len(gone) == 1 + 2 * (len(shas) - run.KEEP_ENGINES) + 1
 
     def test_an_engine_in_use_is_marked_and_kept(self, tmp_path, monkeypatch):
         from pipeline.bench import against
@@ -207,18 +208,21 @@ class TestPruneBenchCache:
         assert compiled.exists()
         assert len(list(engines.iterdir())) == run.KEEP_ENGINES
 
-    def test_a_packing_in_use_is_marked_and_kept(self, tmp_path, monkeypatch):
+    @pytest.mark.parametrize("named", [False, True])
+    def test_a_packing_about_to_be_read_is_marked_and_kept(self, tmp_path, monkeypatch, named):
+        """The cached packing of this config and code, or (named) an older file of the cache that --packing names,
+        is marked before the prune, which then cannot delete it however many newer ones there are."""
         from pipeline.config import load_config
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
         monkeypatch.setattr(run, "_state_from_dataset", lambda path: {"radii": np.ones(1000)})
         cfg = load_config("configs/paper.yaml")
         root = tmp_path / "dem-bench"
         root.mkdir()
-        mine = root / f"paper_consolidation_1000_{run._packing_fingerprint(cfg)}.nc"
+        mine = root / f"paper_consolidation_1000_{'f' * 10 if named else run._packing_fingerprint(cfg)}.nc"
         self._touch(mine, 999)
         for k in range(run.KEEP_PACKINGS):  # newer ones of the same size, from other versions of the stages
             self._touch(root / f"paper_consolidation_1000_{k:010x}.nc", 1)
-        st, how = run._consolidated_state(cfg, 1000, str(tmp_path / "no-such.nc"), lambda m: None)
+        st, how = run._consolidated_state(cfg, 1000, str(mine if named else tmp_path / "no-such.nc"), lambda m: None)
         assert mine.exists() and str(mine) in how
         assert len(list(root.glob("paper_consolidation_1000_*.nc"))) == run.KEEP_PACKINGS
 

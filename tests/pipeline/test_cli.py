@@ -116,3 +116,14 @@ class TestNumbaCache:
     def test_a_set_variable_is_kept(self, tmp_path):
         mine = str(tmp_path / "my_cache")
         assert self._cache_dir(tmp_path, mine) == mine
+
+    def test_an_installed_copy_leaves_numbas_default(self, tmp_path, monkeypatch):
+        """Outside a checkout (no pyproject.toml beside the package, as in site-packages) nothing is set."""
+        import os
+
+        import pipeline
+        monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+        monkeypatch.setattr(pipeline, "_CHECKOUT", tmp_path)
+        assert pipeline.share_numba_cache() is None and "NUMBA_CACHE_DIR" not in os.environ
+        (tmp_path / "pyproject.toml").write_text("")
+        assert pipeline.share_numba_cache() == str(pipeline.SHARED_NUMBA_CACHE)
