@@ -64,13 +64,17 @@ def add_arguments(parser) -> None:
                         help="ns per particle-step at every size of --sizes, in one process, the sizes taking turns "
                              "(--repeats rounds of --steps steps each; scaling.py)")
     parser.add_argument("--sizes", default=None, metavar="N,N,...",
-                        help="disc counts for --scaling (default 1000,4000,16000,64000,256000)")
+                        help="disc counts for --scaling and --phases (default 1000,4000,16000,64000,256000)")
     parser.add_argument("--against", metavar="REV", default=None,
                         help="time this engine against the engine of git revision REV in one process, alternating, "
                              "and compare their final states (against.py)")
     parser.add_argument("--speedup", action="store_true",
                         help="time --threads T (2 or more) against one thread in one process, alternating, and "
                              "compare their final states (speedup.py)")
+    parser.add_argument("--phases", action="store_true",
+                        help="time each phase of the step (drift, skin measure, forces and kick: the compiled "
+                             "kernels called alone, moving nothing) and the whole step at every size of --sizes, "
+                             "1 thread (phases.py)")
     parser.add_argument("--numbering", action="store_true",
                         help="time the scene's discs numbered along a Morton curve, as packed, and in a random "
                              "numbering (what a placement at random gives) in one process, alternating (numbering.py)")
@@ -364,11 +368,12 @@ def main(args) -> int:
         return 1
     modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
                              ("--against", bool(args.against)), ("--speedup", args.speedup),
-                             ("--numbering", args.numbering)) if on]
+                             ("--numbering", args.numbering), ("--phases", args.phases)) if on]
     if len(modes) > 1:
         print(f"bench: {' and '.join(modes)} are separate measurements; run them one at a time", file=sys.stderr)
         return 2
-    for mode, on in (("--against", bool(args.against)), ("--speedup", args.speedup), ("--numbering", args.numbering)):
+    for mode, on in (("--against", bool(args.against)), ("--speedup", args.speedup), ("--numbering", args.numbering),
+                     ("--phases", args.phases)):
         if on and args.vs_lammps:
             print(f"bench: {mode} cannot be combined with --vs-lammps; run them separately", file=sys.stderr)
             return 2
@@ -376,13 +381,20 @@ def main(args) -> int:
         print("bench: --numbering sets the numbering itself (Morton, as packed, random): drop --no-sort",
               file=sys.stderr)
         return 2
-    if args.sizes is not None and not args.scaling:
-        print("bench: --sizes is for --scaling (a single run takes --particles)", file=sys.stderr)
+    if args.sizes is not None and not (args.scaling or args.phases):
+        print("bench: --sizes is for --scaling and --phases (a single run takes --particles)", file=sys.stderr)
         return 2
-    if args.scaling:
-        from pipeline.bench.scaling import DEFAULT_SIZES, bench_scaling as measure, print_scaling as report
+    if args.phases and args.threads != 1:
+        print("bench: --phases times the serial build (one thread): drop --threads", file=sys.stderr)
+        return 2
+    if args.scaling or args.phases:
+        from pipeline.bench.scaling import DEFAULT_SIZES
         if args.sizes is None:
             args.sizes = DEFAULT_SIZES
+    if args.scaling:
+        from pipeline.bench.scaling import bench_scaling as measure, print_scaling as report
+    elif args.phases:
+        from pipeline.bench.phases import bench_phases as measure, print_phases as report
     elif args.specialisation:
         from pipeline.bench.features import bench_features as measure, print_table as report
     elif args.against:
