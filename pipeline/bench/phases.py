@@ -10,13 +10,19 @@ step is the scene's own compiled kernel, the one integrate._run_block calls, cal
 
 They are called with dt = 0, so that a call moves nothing: every position, velocity, spring and counter comes
 out bit for bit as it went in, while every call does a step's work on a step's data (the law has no branches, so
-dt = 0 takes the same path). Only the forces, torques and the contact moment come out otherwise (the dashpots
-now see the velocities of the last kick, half a step on), and the next step's cell control reads that moment:
-those three are put back before the whole step (Simulation.run, ``--steps`` steps in one call) runs in the same
-round and advances the run as if nothing had been timed (tests/bench/test_phases.py).
+dt = 0 takes the same path; the drift then wraps no disc, which a step does for a few). Only the forces, torques
+and the contact moment come out otherwise (the dashpots now see the velocities of the last kick, half a step on),
+and the next step's cell control reads that moment: it is put back (with the forces and torques) before the whole
+step (Simulation.run, ``--steps`` steps in one call) runs in the same round and advances the run as if nothing had
+been timed (tests/bench/test_phases.py). Each phase runs ``--steps`` times in one compiled loop that calls its
+kernel as integrate._run_block does, switches frozen the same way, so numba runs the step loop's own machine code
+for it and no call goes through Python (the test checks that no other specialisation is compiled).
 The serial build only (``--threads`` 1). Per size and phase: the best and median ns per disc over ``--repeats``
-rounds of ``--steps`` calls, thread CPU time; the step's time beside the sum of the phases that every step runs
-(drift, forces and kick) shows what the step does besides (the cell control, the skin test, the block call). Sizes alternate within a round, as in --scaling.
+rounds, thread CPU time. The step's time beside the sum of the phases that every step runs (drift, forces and kick)
+shows what the step does besides: the cell control and the skin test, the neighbour rebuilds and the skin
+measures when they fall due, and each Simulation.run call's own work (the backup of the state, the energy check,
+the measures at its end), which weighs most at small N and few steps per call. Sizes alternate within a round, as
+in --scaling.
 """
 from __future__ import annotations
 
@@ -30,58 +36,103 @@ PHASES = ("drift", "skin measure", "forces and kick")
 EVERY_STEP = ("drift", "forces and kick")  # the phases every step runs (their sum is set beside the step)
 
 
+def _phase_loop(which, reps, dt, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, pi, pj, pS, spring, meta,
+                csr_start, csr_ent, s_ref, img_ref, fpair, tcp, delta, fn, inc, cdamp, law, has_friction, track,
+                overlap_frac, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, cvel, vmax, cmax, none_i,
+                none_f):
+    """Kernel source, compiled per build with the build's globals (phase_calls): phase ``which`` (0 drift, 1 skin
+    measure, 2 forces and kick) ``reps`` times, called as integrate._run_block calls it, its switches frozen the
+    same way, so that numba picks the very machine code the step loop runs (and no call goes through Python).
+    Returns the last nonzero code of the force pass, or 0."""
+    if not SWITCHES:
+        has_friction = FRICTION
+        track = ENERGY
+    store = reps < 0  # a run-time bool, as the step loop's (False: the outputs of 99 steps in 100)
+    code = 0
+    for _ in range(reps):
+        if which == 0:
+            drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS)
+        elif which == 1:
+            max_displacement2_chunks(s, img, Hm, s_ref, img_ref, cmax)
+        else:
+            c, where = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
+                                   delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
+                                   has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
+                                   store, none_i, none_i, none_i, none_i, none_f)
+            if c != 0:
+                code = c
+    return code
+
+
 def phase_calls(sim):
-    """name -> a no-argument callable running that phase's compiled kernel once on sim's state with dt = 0
-    (PHASES order). Scratch arrays are allocated here with the shapes integrate._run_block gives them."""
+    """name -> f(reps): that phase's compiled kernel run reps times on sim's state with dt = 0, from compiled code
+    (PHASES order). Scratch arrays are allocated here with the shapes integrate._run_block gives them; call again
+    after the run reallocates its arrays (a list growth)."""
     from pipeline.dem import contact, integrate, simulation
     k = sim.kernels()
     if k.features.parallel:
         raise ValueError("--phases times the serial build (one thread): drop --threads")
-    g = k.run_block.py_func.__globals__  # the build's kernels, as the step loop calls them
-    drift, measure, forces_kick = g["drift"], g["max_displacement2_chunks"], g["forces_kick"]
+    g = k.run_block.py_func.__globals__  # the build's kernels and flags, as the step loop sees them
+    loop = _compiled_loop(k.features, g)
     nl = sim._nl
     pi, pj, pS, spring, meta, csr_start, csr_ent, s_ref, img_ref = nl.arrays()[:9]
     n = sim.n_particles
     n_blocks = -(-n // contact.DISC_BLOCK)
     n_chunks = -(-n // integrate.PARTICLE_CHUNK)
-    cvel, vmax, cmax = np.empty((n_chunks, 3), np.int64), np.empty(2), np.empty(n_chunks)
-    part, first_bad = np.empty((n_blocks, contact.N_PART)), np.empty(n_blocks, np.int64)
-    cdl, ccode, cidx = np.empty(n_blocks), np.empty(n_blocks, np.int64), np.empty(n_blocks, np.int64)
-    none_i, none_f = np.empty(0, np.int64), np.empty((0, 3))  # the parallel build's partition: not read here
     law = sim._law_arr
-    has_friction, track = bool(law[integrate.L_MU] > 0.0), bool(sim.track_energy)
+    args = (0.0, sim._s, sim._img, sim._v, sim._w, sim._r, sim._inv_m, sim._inv_I, sim._F, sim._tq, sim._H,
+            sim._Hdot, sim._M, pi, pj, pS, spring, meta, csr_start, csr_ent, s_ref, img_ref, sim._fpair, sim._tcp,
+            sim._delta, sim._fn, sim._inc, sim._cdamp, law, bool(law[integrate.L_MU] > 0.0), bool(sim.track_energy),
+            simulation._OVERLAP_FRACTION, simulation._JUMP_FRACTION, sim._energy,
+            np.empty((n_blocks, contact.N_PART)), np.empty(n_blocks, np.int64), sim._pair_scratch,
+            np.empty(n_blocks), np.empty(n_blocks, np.int64), np.empty(n_blocks, np.int64),
+            np.empty((n_chunks, 3), np.int64), np.empty(2), np.empty(n_chunks),
+            np.empty(0, np.int64), np.empty((0, 3)))  # the last two: the parallel build's partition, not read
 
-    def forces_and_kick():
-        code, where = forces_kick(
-            meta[0], pi, pj, pS, sim._s, sim._v, sim._w, sim._r, sim._inv_m, sim._inv_I, sim._H, sim._Hdot, spring,
-            sim._fpair, sim._tcp, sim._delta, sim._fn, sim._inc, sim._cdamp, csr_start, csr_ent, sim._F, sim._tq,
-            sim._M, law, 0.0, simulation._OVERLAP_FRACTION, has_friction, track, simulation._JUMP_FRACTION,
-            sim._energy, part, first_bad, sim._pair_scratch, cdl, ccode, cidx, False, none_i, none_i, none_i, none_i,
-            none_f)
-        if code != contact.OK:
-            raise RuntimeError(f"--phases: the force pass stopped (code {code} at {where}) on the bench scene")
+    def call(which):
+        def f(reps):
+            code = loop(which, reps, *args)
+            if code != contact.OK:
+                raise RuntimeError(f"--phases: the force pass stopped (code {code}) on the bench scene")
+        return f
 
-    return {"drift": lambda: drift(sim._s, sim._img, sim._v, sim._H, 0.0, cvel, vmax, csr_start, csr_ent, pS),
-            "skin measure": lambda: measure(sim._s, sim._img, sim._H, s_ref, img_ref, cmax),
-            "forces and kick": forces_and_kick}
+    return {p: call(i) for i, p in enumerate(PHASES)}
+
+
+_LOOPS = {}
+
+
+def _compiled_loop(features, build_globals):
+    """_phase_loop compiled against one build's globals (once per build and process; kept off numba's disk
+    cache, which would file every build's copy under this file's one name)."""
+    if features not in _LOOPS:
+        import types
+
+        from numba import njit
+        src = _phase_loop
+        f = types.FunctionType(src.__code__, build_globals, src.__name__, src.__defaults__, src.__closure__)
+        _LOOPS[features] = njit(cache=False, error_model="numpy")(f)
+    return _LOOPS[features]
 
 
 def time_phases(sims: dict, control, steps: int, repeats: int, clock=time.thread_time) -> dict:
-    """``repeats`` rounds; in each, every size of ``sims`` (N -> Simulation) runs each phase ``steps`` times, then
-    ``steps`` steps of the run. Returns N -> {phase or "step": [ns per disc of each round]}."""
-    calls = {n: phase_calls(sim) for n, sim in sims.items()}
+    """``repeats`` rounds; in each, every size of ``sims`` (N -> Simulation) runs each phase ``steps`` times (one
+    compiled call), then ``steps`` steps of the run. Returns N -> {phase or "step": [ns per disc of each round]}.
+    Each phase is called once before the rounds (its first call may compile the loop that calls it)."""
     runs = {n: {p: [] for p in PHASES + ("step",)} for n in sims}
-    for _ in range(int(repeats)):
+    for rnd in range(-1, int(repeats)):
         for n, sim in sims.items():
-            kept = [a.copy() for a in (sim._M, sim._F, sim._tq)]  # the force pass's outputs, which the run reads
+            calls = phase_calls(sim)  # afresh: a run may have grown the list and moved its arrays
+            kept = [a.copy() for a in (sim._M, sim._F, sim._tq)]  # the force pass's outputs (the run reads M)
             for p in PHASES:
-                f = calls[n][p]
                 t0 = clock()
-                for _ in range(steps):
-                    f()
-                runs[n][p].append((clock() - t0) / steps / sim.n_particles * 1e9)
+                calls[p](1 if rnd < 0 else steps)
+                if rnd >= 0:
+                    runs[n][p].append((clock() - t0) / steps / sim.n_particles * 1e9)
             for a, b in zip((sim._M, sim._F, sim._tq), kept):
                 a[...] = b
+            if rnd < 0:
+                continue
             t0 = clock()
             sim.run(steps, control, record_every=steps)
             runs[n]["step"].append((clock() - t0) / steps / sim.n_particles * 1e9)
