@@ -389,8 +389,7 @@ def main(args) -> int:
             print(" ".join(_shell_quote(c) for c in serial_command(sweep, v, args.results, "python")), flush=True)
         return 0
     _describe_plan(sweep)
-    share_numba_cache()
-    from distributed import Client, LocalCluster
+    from distributed import Client, LocalCluster  # NUMBA_CACHE_DIR: set by cli.main, inherited by local workers
 
     cluster = None
     if args.scheduler:

@@ -145,9 +145,7 @@ def bench_phases(args, log=lambda m: None) -> dict:
     from pipeline.dem import Simulation
 
     from .scaling import parse_sizes
-    if int(args.threads) != 1:
-        raise ValueError("--phases times the serial build (one thread): drop --threads")
-    sizes = parse_sizes(args.sizes)
+    sizes = parse_sizes(args.sizes)  # --threads other than 1: refused by run.main, and by phase_calls
     cfg = bench_config(args)
     numba.set_num_threads(1)
     control = loading_control(cfg)
