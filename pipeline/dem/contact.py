@@ -51,10 +51,9 @@ SCATTER = False  # serial builds: add each pair's force to F, tq as it is comput
 PREFETCH = False  # large scenes: fetch the data of pairs ahead into the caches (memory.py; changes no result)
 SWITCHES = True  # False: the step loop takes has_friction = FRICTION and track = ENERGY (integrate._run_block)
 
-# how far ahead the prefetch reaches, in pairs: the discs of pair k + PREFETCH_DISCS_AHEAD (whose index needs a
-# load of pj), the pair indices' lines at k + PREFETCH_PAIRS_AHEAD (README: 32 best of 16, 32, 64 at 256000 discs)
-PREFETCH_DISCS_AHEAD = 32
-PREFETCH_PAIRS_AHEAD = 64
+# how far ahead the prefetch reaches: the second disc of pair k + PREFETCH_DISCS_AHEAD (its index a load of pj), past
+# the end of a chunk or block into the next (README: 128 and 256 alike, 32 and 64 slower, at 64000 and 256000 discs)
+PREFETCH_DISCS_AHEAD = 128
 
 # _pair_range works in chunks of PAIR_CHUNK pairs through a scratch array (N_SCRATCH, PAIR_CHUNK) per thread:
 # rows written by the gather pass (S_DX .. S_CTAN) and by the law (S_FX .. S_FN); 1024 measured as fast as
@@ -238,12 +237,12 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     q = np.searchsorted(pneed, k0) if listed else 0  # the first listed pair of the range
     for c0 in range(k0, k1, chunk):
         n = min(chunk, k1 - c0)
-        _gather_pairs(c0, n, k1, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
+        _gather_pairs(c0, n, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan,
                       kt, beta_t, has_friction, update)
         _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp, inc, fx, fy, efr, evn, evt,
                      tc, ov, fnr, kn, kt, mu, beta_n, beta_t, dt, has_friction, update, track)
         m00, m01, m10, m11, e_fr, e_vn, e_vt, bad = _add_pairs(
-            c0, n, k1, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc, F_, tq,
+            c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc, F_, tq,
             beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, m00, m01, m10, m11, e_fr,
             e_vn, e_vt, bad)
         if listed:
@@ -274,16 +273,16 @@ def _store_listed(c0, n, q, pneed, fx, fy, tc, fpair_, tcp, inc):
     return q
 
 
-def _gather_pairs(c0, n, k_end, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
+def _gather_pairs(c0, n, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmin, dvx, dvy, wr, ctan, kt,
                   beta_t, has_friction, update):
     """Pass 1 of _pair_range, pairs k = c0 + c, 0 <= c < n: the reduced branch dx, dy = d (module docstring),
     rr = r_i + r_j, rmin = min(r_i, r_j) (m); with update, dvx, dvy = v_j - v_i (m/s), wr = w_i r_i + w_j r_j
     (with friction, m/s) and ctan = c_t (with a tangential dashpot, N s/m). Rows (PAIR_CHUNK,); S_, s_, v_:
     flat views of pS, s, v.
-    PREFETCH: also asks for the lines of the second disc PREFETCH_DISCS_AHEAD pairs ahead (below k_end) and of
-    the pair indices PREFETCH_PAIRS_AHEAD ahead (memory.prefetch; changes no value)."""
+    PREFETCH: also asks for the lines of the second disc PREFETCH_DISCS_AHEAD pairs ahead, in this block or the
+    next ones, up to the list's capacity (memory.prefetch; changes no value)."""
     one = np.uint64(1)
-    k_endu = np.uint64(k_end)
+    cap = np.uint64(pj.shape[0])  # pj[kd] is loaded: kd stays in the array (past npair its entries are stale)
     base = np.uint64(c0)
     # unsigned indices: numba wraps negative signed indices, which costs a shift, mask and add per access
     for cu in range(np.uint64(0), np.uint64(n)):
@@ -293,7 +292,7 @@ def _gather_pairs(c0, n, k_end, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmi
             # written out in the loop: as a helper inlined by numba (inline="always") it measured 11 x slower;
             # first discs come in order (the hardware streams theirs)
             kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
-            if kd < k_endu:
+            if kd < cap:
                 jd = np.uint64(pj[kd])
                 prefetch(s_, jd + jd)
                 prefetch(r, jd)
@@ -301,10 +300,6 @@ def _gather_pairs(c0, n, k_end, pi, pj, S_, s_, v_, w, r, inv_m, dx, dy, rr, rmi
                     prefetch(v_, jd + jd)
                     if FRICTION:
                         prefetch(w, jd)
-            kp = k + np.uint64(PREFETCH_PAIRS_AHEAD)  # may pass the end: harmless for a prefetch
-            prefetch(pi, kp)
-            prefetch(pj, kp)
-            prefetch(S_, kp + kp)
         i = np.uint64(pi[k])
         j = np.uint64(pj[k])
         ix, jx, kx = i + i, j + j, k + k  # x components; y at +1
@@ -402,13 +397,13 @@ def _contact_law(c0, n, Hm, Hdot, dx, dy, rr, dvx, dvy, wr, ctan, spring, cdamp,
         inc[k] = 1 if touch else 0
 
 
-def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc,
+def _add_pairs(c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, fpair_, tcp, delta, fn, inc,
                F_, tq, beta_n, beta_t, overlap_frac, has_friction, update, track, store, own_hi, m00, m01, m10,
                m11, e_fr, e_vn, e_vt, bad):
     """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: the moment sums M_ab += f_a d_b,
     the energy sums and the first bad pair (a contact whose overlap delta exceeds overlap_frac * rmin) carried
     through (returned, updated); SCATTER, or own_hi >= 0 in a parallel build: F, tq of both discs (of j only if
-    j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, below k_end).
+    j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, as _gather_pairs).
     Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
     for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
     without, none (a parallel build then stores what its force gather reads after this pass: _store_listed):
@@ -419,7 +414,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
     non-finite branch d (only a non-finite position gives one) makes M non-finite, open pair or not. fpair_,
     F_: flat views of fpair, F."""
     one = np.uint64(1)
-    k_endu = np.uint64(k_end)
+    cap = np.uint64(pj.shape[0])
     base = np.uint64(c0)
     energy = ENERGY and track and update
     scatter = SCATTER or own_hi >= 0
@@ -456,7 +451,7 @@ def _add_pairs(c0, n, k_end, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov
         if scatter:
             if PREFETCH:
                 kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
-                if kd < k_endu:
+                if kd < cap:
                     jd = np.uint64(pj[kd])
                     prefetch(F_, jd + jd)
                     if FRICTION:

@@ -238,9 +238,9 @@ class TestCodeIsLeftOut:
     def test_only_the_prefetching_build_has_prefetches(self):
         counts = {prefetch: _pair_forces_code(Features(prefetch=prefetch)).count("prefetch")
                   for prefetch in (False, True)}
-        # 9 prefetches in the source (contact._gather_pairs and _add_pairs, full law, serial build); the
+        # 6 prefetches in the source (4 in contact._gather_pairs, 2 in _add_pairs: full law, serial build); the
         # compiler may copy some
-        assert counts[False] == 0 and counts[True] >= 9, counts
+        assert counts[False] == 0 and counts[True] >= 6, counts
 
     @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 mnemonics")
     @pytest.mark.parametrize("features", [Features(), Features(parallel=True), Features(friction=False),
