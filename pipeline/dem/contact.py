@@ -52,7 +52,8 @@ PREFETCH = False  # large scenes: fetch the data of pairs ahead into the caches 
 SWITCHES = True  # False: the step loop takes has_friction = FRICTION and track = ENERGY (integrate._run_block)
 
 # how far ahead the prefetch reaches: the second disc of pair k + PREFETCH_DISCS_AHEAD (its index a load of pj), past
-# the end of a chunk or block into the next (README: 128 and 256 alike, 32 and 64 slower, at 64000 and 256000 discs)
+# the end of a chunk or block into the next (RESULTS.md run T: 128 - 256 alike; stopping at the block's end, or 32 -
+# 64 ahead, slower at 64000 and 256000 discs)
 PREFETCH_DISCS_AHEAD = 128
 
 # _pair_range works in chunks of PAIR_CHUNK pairs through a scratch array (N_SCRATCH, PAIR_CHUNK) per thread:
