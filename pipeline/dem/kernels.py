@@ -27,9 +27,10 @@ Simulation.specialise is checked against them. Features.minimal gives the smalle
 switches.
 
 ``prefetch`` adds software prefetches to the pair loop (contact.PREFETCH, memory.py). They change no value,
-only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured: the step
-14-15 % faster at 256000 discs, where the arrays are far beyond the caches; alike at 16000 and 64000; 1-7 %
-slower at 4000, where everything is in L2 and a prefetch is only one more instruction; README).
+only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured when they came
+in: the step 14-15 % faster at 256000 discs, where the arrays are far beyond the caches; alike at 16000 and 64000;
+1-7 % slower at 4000, where everything is in L2 and a prefetch is only one more instruction; since they reach 128
+pairs ahead, RESULTS.md run T, the force pass 1.04 x at 4000 discs, 1.00 at 16000 and 0.99 at 64000; README).
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's

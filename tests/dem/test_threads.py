@@ -226,6 +226,33 @@ def test_more_sets_than_threads_bit_identical(monkeypatch, sets):
     np.testing.assert_array_equal(serial._tq, parallel._tq)
 
 
+@pytest.mark.parametrize("sets", [1, 3])
+def test_prefetch_across_blocks_bit_identical(monkeypatch, sets):
+    """The prefetching build looks 128 pairs ahead past the end of each block, of each set's range and of the
+    list's live pairs, up to its capacity (contact._gather_pairs, _add_pairs): on the shuffled scene (4 blocks),
+    serial and with 3 sets, it equals the plain serial build bit for bit."""
+    pos, r, H = _shuffled_scene()
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, local_damping=0.05)
+    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
+                          servo_gain=1e-2, max_strain_rate=50.0)
+    monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
+    sims = []
+    for prefetch, used in ((False, 1), (True, sets)):
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
+                         velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
+        sim.specialise = Features(prefetch=prefetch)
+        sim._threads_used = lambda used=used: used
+        sim.run(500, control, record_every=250)
+        f = sim.features()
+        assert f.prefetch == prefetch and f.parallel == (used > 1)
+        assert sim._nl.capacity > sim._nl.n_pairs + 128  # the lookahead reaches past the live pairs
+        sims.append(sim)
+    plain, prefetching = sims
+    assert_same_state(plain, prefetching)
+    np.testing.assert_array_equal(plain._F, prefetching._F)
+    np.testing.assert_array_equal(plain._tq, prefetching._tq)
+
+
 @pytest.mark.parametrize("sets", [2, 3, 4])
 @pytest.mark.parametrize("where", ["deferred", "own disc of a mixed chunk", "both"])
 def test_kick_failure_in_a_mixed_chunk_reported_as_serial(monkeypatch, sets, where):
