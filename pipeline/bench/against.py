@@ -13,6 +13,7 @@ that claims bit-identical results can be checked with the same command.
 from __future__ import annotations
 
 import importlib
+import math
 import subprocess
 import sys
 import time
@@ -60,19 +61,41 @@ def engine_at(rev: str):
     return importlib.import_module(name)
 
 
-def alternate(sims: dict, control, steps: int, repeats: int, clock) -> dict:
+def alternate(sims: dict, control, steps: int, repeats: int, clock, probe=None, samples=None) -> dict:
     """``repeats`` rounds; in each, every Simulation of ``sims`` (label -> Simulation) runs ``steps`` steps in one
     call, timed by ``clock`` (s), the first one of a round taking turns (round k starts with the (k mod n)-th), so
     no Simulation always runs first, right after another's data went through the caches. Returns label -> [ms per
-    step of each round], rounds in order."""
+    step of each round], rounds in order. With ``probe`` (a function returning a tuple of counters, e.g.
+    host_counters) and ``samples`` (label -> list), the counters' increase over each segment is appended to
+    samples[label], rounds in order."""
     runs = {label: [] for label in sims}
     labels = list(sims)
     for k in range(repeats):
         for label in labels[k % len(labels):] + labels[:k % len(labels)]:
+            c0 = probe() if probe else None
             t0 = clock()
             sims[label].run(steps, control, record_every=steps)
             runs[label].append((clock() - t0) / steps * 1e3)
+            if probe:
+                samples[label].append(tuple(b - a for a, b in zip(c0, probe())))
     return runs
+
+
+def host_counters(stat="/proc/stat") -> tuple[float, float]:
+    """(CPU seconds this process has used, seconds the hypervisor has stolen from this machine's CPUs, summed over
+    them; NaN where ``stat`` cannot be read, e.g. off Linux). Their increase over a timed segment says how much of
+    the machine the segment had: a T-thread segment of wall time W that used T W CPU seconds had its T cores, and
+    steal is time a core of this virtual machine spent running someone else."""
+    import os
+    cpu = time.process_time()
+    try:
+        with open(stat) as f:
+            fields = f.readline().split()
+        # "cpu user nice system idle iowait irq softirq steal ...", in clock ticks
+        steal = float(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else math.nan
+    except (OSError, ValueError):
+        steal = math.nan
+    return cpu, steal
 
 
 def same_state(a, b) -> bool:

@@ -9,16 +9,25 @@ clock, so time the process spends descheduled counts against both alike). The sp
 serial time over its T-thread time; printed are the best over the best (bench's convention: the run least
 disturbed by the machine) and the median of the per-round ratios. Both Simulations run the same steps, so their final states are compared bit for bit:
 the thread-count determinism claim, checked on the benchmark's own scene.
+
+What each segment had of the machine is printed beside it (against.host_counters): the CPU seconds the process used
+per second of wall clock (T for a T-thread segment that had its T cores all along; the threads wait for each other by
+spinning, so a core taken away shows as less) and the share of the machine's CPU time the hypervisor stole (Linux's
+/proc/stat; absent elsewhere). A slow T-thread segment with CPU use well below T or a steal share of several per
+cent was short of a core, which no engine change can fix. Both are counted in clock ticks (1/100 s), so they mean
+little for segments much shorter than a second (one tick is 2 % of a 0.25 s two-thread segment); and a one-thread
+segment can use more than one core, while the other segment's threads spin on for a while after it.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
 
-from .against import alternate, same_state
+from .against import alternate, host_counters, same_state
 from .run import bench_config, bench_simulation, build_scene, loading_control
 
 
@@ -50,16 +59,25 @@ def bench_speedup(args, log=lambda m: None) -> dict:
         sim.run(max(1, int(args.warmup)), control, record_every=max(1, int(args.warmup)))  # compiles
         sims[label] = sim
     used = sims["parallel"]._threads_used()
-    runs = alternate(sims, control, int(args.steps), int(args.repeats), time.perf_counter)
+    samples = {label: [] for label in sims}
+    runs = alternate(sims, control, int(args.steps), int(args.repeats), time.perf_counter, probe=host_counters,
+                     samples=samples)
     identical = same_state(sims["serial"], sims["parallel"])
     serial, parallel = np.array(runs["serial"]), np.array(runs["parallel"])
+    machine = {}
+    for label, ms in (("serial", serial), ("parallel", parallel)):
+        wall = ms * int(args.steps) / 1e3  # s per segment
+        d = np.array(samples[label], dtype=float).reshape(-1, 2)
+        machine[label + "_cpu_use_runs"] = (d[:, 0] / wall).tolist()  # CPU s per wall s
+        steal = d[:, 1] / (wall * (os.cpu_count() or 1))
+        machine[label + "_steal_share_runs"] = [None if math.isnan(x) else x for x in steal.tolist()]  # None: unknown
     return dict(particles=sims["serial"].n_particles, steps=int(args.steps), repeats=int(args.repeats),
                 threads=used, serial_threads=sims["serial"]._threads_used(), build=sims["parallel"].features().tag,
                 serial_build=sims["serial"].features().tag, scene=how, clock="wall clock",
                 serial_ms_per_step=float(serial.min()), ms_per_step=float(parallel.min()),
                 serial_ms_per_step_runs=serial.tolist(), ms_per_step_runs=parallel.tolist(),
                 speedup=float(serial.min() / parallel.min()),
-                speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical))
+                speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical), **machine)
 
 
 def print_speedup(res: dict) -> None:
@@ -67,6 +85,13 @@ def print_speedup(res: dict) -> None:
           f"{res['steps']} steps each, {res['clock']}")
     for label, key in (("1 thread", "serial_ms_per_step"), (f"{res['threads']} threads", "ms_per_step")):
         print(f"{label:>10}: best {res[key]:.4f} ms/step, median {np.median(res[key + '_runs']):.4f}")
+    for label, key in (("1 thread", "serial"), (f"{res['threads']} threads", "parallel")):
+        use, steal = np.array(res[key + "_cpu_use_runs"]), res[key + "_steal_share_runs"]
+        line = f"{label:>10}: CPU use {use.min():.2f} - {use.max():.2f} cores (median {np.median(use):.2f})"
+        if None not in steal:  # known (Linux)
+            steal = np.array(steal)
+            line += f", host steal {100 * steal.min():.1f} - {100 * steal.max():.1f} % (median {100 * np.median(steal):.1f} %)"
+        print(line)
     print(f"speed-up: {res['speedup']:.3f} best over best, {res['speedup_median']:.3f} median of the per-round "
           f"ratios")
     print("final states bit-identical: " + ("yes" if res["identical_state"] else "NO"))

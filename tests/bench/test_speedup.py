@@ -24,6 +24,39 @@ def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeyp
     ratios = np.array(res["serial_ms_per_step_runs"]) / np.array(res["ms_per_step_runs"])
     assert res["speedup_median"] == pytest.approx(np.median(ratios))
     assert res["identical_state"] is True  # 1 and 2 threads, 14 steps each, bit for bit
+    for key in ("serial", "parallel"):  # what each segment had of the machine, a figure per round
+        use, steal = np.array(res[key + "_cpu_use_runs"]), res[key + "_steal_share_runs"]
+        assert use.shape == (3,) and len(steal) == 3 and np.all(use > 0)
+        assert all(x is None for x in steal) or all(x >= 0 for x in steal)  # None where /proc/stat is not there
+
+
+def test_host_counters_read_the_steal_ticks_of_the_cpu_line(tmp_path):
+    import os
+
+    from pipeline.bench.against import host_counters
+    stat = tmp_path / "stat"
+    hz = os.sysconf("SC_CLK_TCK")
+    stat.write_text(f"cpu  4172997 0 309933 2787928 7746 0 4450 {3 * hz} 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    cpu, steal = host_counters(str(stat))
+    assert steal == 3.0 and cpu > 0  # seconds: 3 s of ticks
+    assert np.isnan(host_counters(str(tmp_path / "missing"))[1])
+    stat.write_text("intr 1 2 3\n")  # no cpu line first: unknown, not a wrong number
+    assert np.isnan(host_counters(str(stat))[1])
+
+
+def test_alternate_hands_each_segment_its_counters_increase():
+    from pipeline.bench.against import alternate
+
+    class Sim:
+        def run(self, steps, control, record_every):
+            pass
+
+    counts = iter(range(100))
+    samples = {"a": [], "b": []}
+    alternate({"a": Sim(), "b": Sim()}, None, 1, 3, clock=lambda: 0.0, probe=lambda: (next(counts), 0.0),
+              samples=samples)
+    # each segment reads the probe before and after: consecutive counts, so an increase of 1 per segment
+    assert samples == {"a": [(1, 0.0)] * 3, "b": [(1, 0.0)] * 3}
 
 
 @pytest.mark.parametrize("threads, particles, smallest", [(2, 4000, 16000), (2, 8191, 16000), (4, 16000, 36000)])
