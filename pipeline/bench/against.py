@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import subprocess
 import sys
 import time
@@ -86,7 +87,6 @@ def host_counters(stat="/proc/stat") -> tuple[float, float]:
     them; NaN where ``stat`` cannot be read, e.g. off Linux). Their increase over a timed segment says how much of
     the machine the segment had: a T-thread segment of wall time W that used T W CPU seconds had its T cores, and
     steal is time a core of this virtual machine spent running someone else."""
-    import os
     cpu = time.process_time()
     try:
         with open(stat) as f:

@@ -202,28 +202,38 @@ class TestOwnedDiscs:
             assert np.all(pi[sel] >= lo_of_disc[a[sel]])
 
 
+_SHUFFLED_CONTROL = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
+                                servo_gain=1e-2, max_strain_rate=50.0)
+
+
+def _stepped_shuffled(law, used, specialise=True):
+    """The shuffled scene after 500 steps with ``used`` sets of blocks (1: the serial build; the caller replaces
+    simulation._numba_threads, so any count runs on the threads numba has) and the build choice ``specialise``."""
+    pos, r, H = _shuffled_scene()
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
+                     velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
+    sim.specialise = specialise
+    sim._threads_used = lambda: used
+    sim.run(500, _SHUFFLED_CONTROL, record_every=250)
+    return sim
+
+
+def _assert_same_forces(a, b):
+    assert_same_state(a, b)
+    np.testing.assert_array_equal(a._F, b._F)
+    np.testing.assert_array_equal(a._tq, b._tq)
+
+
 @pytest.mark.parametrize("sets", [2, 3, 4])
 def test_more_sets_than_threads_bit_identical(monkeypatch, sets):
     """A parallel build run with 2, 3 or 4 sets of blocks (as many threads would use, whatever numba has) on the
     shuffled scene, where discs wait for pairs of several earlier sets, equals the serial build bit for bit."""
-    pos, r, H = _shuffled_scene()
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
-    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
-                          servo_gain=1e-2, max_strain_rate=50.0)
     monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
-    sims = []
-    for used in (1, sets):
-        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
-                         velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
-        sim._threads_used = lambda used=used: used
-        sim.run(500, control, record_every=250)
-        assert sim.features().parallel == (used > 1)
-        sims.append(sim)
-    serial, parallel = sims
+    serial, parallel = (_stepped_shuffled(law, used) for used in (1, sets))
+    assert not serial.features().parallel and parallel.features().parallel
     assert parallel._pair_scratch.shape[0] == sets
-    assert_same_state(serial, parallel)
-    np.testing.assert_array_equal(serial._F, parallel._F)
-    np.testing.assert_array_equal(serial._tq, parallel._tq)
+    _assert_same_forces(serial, parallel)
 
 
 @pytest.mark.parametrize("sets", [1, 3])
@@ -231,26 +241,15 @@ def test_prefetch_across_blocks_bit_identical(monkeypatch, sets):
     """The prefetching build looks 128 pairs ahead past the end of each block, of each set's range and of the
     list's live pairs, up to its capacity (contact._gather_pairs, _add_pairs): on the shuffled scene (4 blocks),
     serial and with 3 sets, it equals the plain serial build bit for bit."""
-    pos, r, H = _shuffled_scene()
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, local_damping=0.05)
-    control = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
-                          servo_gain=1e-2, max_strain_rate=50.0)
     monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
-    sims = []
-    for prefetch, used in ((False, 1), (True, sets)):
-        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
-                         velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
-        sim.specialise = Features(prefetch=prefetch)
-        sim._threads_used = lambda used=used: used
-        sim.run(500, control, record_every=250)
+    plain = _stepped_shuffled(law, 1, Features(prefetch=False))
+    prefetching = _stepped_shuffled(law, sets, Features(prefetch=True))
+    for sim, prefetch, used in ((plain, False, 1), (prefetching, True, sets)):
         f = sim.features()
         assert f.prefetch == prefetch and f.parallel == (used > 1)
         assert sim._nl.capacity > sim._nl.n_pairs + 128  # the lookahead reaches past the live pairs
-        sims.append(sim)
-    plain, prefetching = sims
-    assert_same_state(plain, prefetching)
-    np.testing.assert_array_equal(plain._F, prefetching._F)
-    np.testing.assert_array_equal(plain._tq, prefetching._tq)
+    _assert_same_forces(plain, prefetching)
 
 
 @pytest.mark.parametrize("sets", [2, 3, 4])
