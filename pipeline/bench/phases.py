@@ -39,7 +39,7 @@ EVERY_STEP = ("drift", "forces and kick")  # the phases every step runs (their s
 def _phase_loop(which, reps, dt, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, pi, pj, pS, spring, meta,
                 csr_start, csr_ent, s_ref, img_ref, fpair, tcp, delta, fn, inc, cdamp, law, has_friction, track,
                 overlap_frac, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, cvel, vmax, cmax, none_i,
-                none_f):
+                none_f, bounds):
     """Kernel source, compiled per build with the build's globals (phase_calls): phase ``which`` (0 drift, 1 skin
     measure, 2 forces and kick) ``reps`` times, called as integrate._run_block calls it, its switches frozen the
     same way, so that numba picks the very machine code the step loop runs (and no call goes through Python).
@@ -51,14 +51,14 @@ def _phase_loop(which, reps, dt, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot,
     code = 0
     for _ in range(reps):
         if which == 0:
-            drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS)
+            drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS, bounds)
         elif which == 1:
             max_displacement2_chunks(s, img, Hm, s_ref, img_ref, cmax)
         else:
             c, where = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                                    delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
                                    has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
-                                   store, none_i, none_i, none_i, none_i, none_f)
+                                   store, none_i, none_i, none_i, none_i, none_f, bounds, none_i)
             if c != 0:
                 code = c
     return code
@@ -87,7 +87,8 @@ def phase_calls(sim):
             np.empty((n_blocks, contact.N_PART)), np.empty(n_blocks, np.int64), sim._pair_scratch,
             np.empty(n_blocks), np.empty(n_blocks, np.int64), np.empty(n_blocks, np.int64),
             np.empty((n_chunks, 3), np.int64), np.empty(2), np.empty(n_chunks),
-            np.empty(0, np.int64), np.empty((0, 3)))  # the last two: the parallel build's partition, not read
+            np.empty(0, np.int64), np.empty((0, 3)),  # these two: the parallel build's partition, not read
+            np.array([0, n_blocks], np.int64))  # the one set's blocks
 
     def call(which):
         def f(reps):

@@ -314,6 +314,7 @@ def bench(args, log=lambda m: None) -> dict:
     t_warm = time.perf_counter() - t0
     rb0 = sim.neighbour_rebuilds
     dm0 = sim.displacement_measures
+    sm0 = sim.split_moves
     repeats = int(args.repeats)
     ours, theirs = [], []
     lm = None
@@ -331,7 +332,7 @@ def bench(args, log=lambda m: None) -> dict:
                particle_steps_per_s=n * args.steps / el, ms_per_step_runs=[x * 1e3 for x in ours],
                ns_per_pair=el / args.steps / max(1, sim.listed_pairs) * 1e9, pairs=sim.listed_pairs,
                contacts=int(sim.measure()["n_contacts"]), neighbour_rebuilds=sim.neighbour_rebuilds - rb0,
-               displacement_measures=sim.displacement_measures - dm0,
+               displacement_measures=sim.displacement_measures - dm0, split_moves=sim.split_moves - sm0,
                warmup_steps=int(args.warmup), warmup_s=t_warm, engine_bytes=engine_bytes(sim),
                peak_rss_bytes=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                axial_strain_rate_per_s=sched["rate"], scene=how)
@@ -428,7 +429,8 @@ def _print_result(res: dict) -> None:
           + ("" if res["track_energy"] else "  (no energy counters)"))
     print(f"        neighbour rebuilds {res['neighbour_rebuilds']} (skin tests measured on "
           f"{res['displacement_measures']} of {res['repeats'] * res['steps']} steps)  "
-          f"peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
+          + (f"thread split moved {res['split_moves']} times  " if res["threads"] > 1 else "")
+          + f"peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:
         print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (best of "
               f"{', '.join(f'{x:.4f}' for x in res['lammps_ms_per_step_runs'])}; 1 process, {res['lammps_version']}), "

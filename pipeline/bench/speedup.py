@@ -60,6 +60,7 @@ def bench_speedup(args, log=lambda m: None) -> dict:
         sims[label] = sim
     used = sims["parallel"]._threads_used()
     samples = {label: [] for label in sims}
+    moves0 = sims["parallel"].split_moves
     runs = alternate(sims, control, int(args.steps), int(args.repeats), time.perf_counter, probe=host_counters,
                      samples=samples)
     identical = same_state(sims["serial"], sims["parallel"])
@@ -77,7 +78,9 @@ def bench_speedup(args, log=lambda m: None) -> dict:
                 serial_ms_per_step=float(serial.min()), ms_per_step=float(parallel.min()),
                 serial_ms_per_step_runs=serial.tolist(), ms_per_step_runs=parallel.tolist(),
                 speedup=float(serial.min() / parallel.min()),
-                speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical), **machine)
+                speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical),
+                split_moves=sims["parallel"].split_moves - moves0, timed_steps=int(args.steps) * int(args.repeats),
+                **machine)
 
 
 def print_speedup(res: dict) -> None:
@@ -92,6 +95,8 @@ def print_speedup(res: dict) -> None:
             steal = np.array(steal)
             line += f", host steal {100 * steal.min():.1f} - {100 * steal.max():.1f} % (median {100 * np.median(steal):.1f} %)"
         print(line)
+    print(f"{res['threads']} threads: the split of the disc blocks among the threads moved {res['split_moves']} "
+          f"times in {res['timed_steps']} steps (Simulation.balance_threads)")
     print(f"speed-up: {res['speedup']:.3f} best over best, {res['speedup_median']:.3f} median of the per-round "
           f"ratios")
     print("final states bit-identical: " + ("yes" if res["identical_state"] else "NO"))

@@ -38,7 +38,7 @@ PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 PACKAGE = __name__.rpartition(".")[0]  # "pipeline.dem" (another name where bench --against imports a revision)
 #: every module of the package with numba code (tests/dem/test_cache.py checks that none is missing); numba
 #: functions in any other file of the package keep numba's own locators
-SOURCES = ("contact.py", "integrate.py", "kernels.py", "measure.py", "memory.py", "neighbours.py", "space.py")
+SOURCES = ("balance.py", "contact.py", "integrate.py", "kernels.py", "measure.py", "memory.py", "neighbours.py", "space.py")
 #: prune() keeps this many of the other versions' folders, the most recently used (an A/B timing of two
 #: versions, or a test run of an edited tree beside a clean clone, then recompiles neither)
 KEEP_OTHER_VERSIONS = 2

@@ -21,7 +21,8 @@ the chunk). Parallel builds do the same on each thread's contiguous range of blo
 discs only and kicking those whose pairs are all its own; the few discs that a pair of an earlier thread
 reaches (deferred: ~1 % at 64000 discs on two threads) are gathered from the stored pair forces in key order
 and kicked once every thread is done (_forces_kick_owned). Both add every particle's forces in the same
-order, so results are bit-identical.
+order, so results are bit-identical. Each thread's range of blocks moves toward the faster threads after a step
+(balance.py: the cores of a shared machine rarely run at one speed), which changes who adds what, not the order.
 
 Fluctuation equations of motion m dv/dt = F (the small term -m L v of the SLLOD form is neglected,
 as in YADE's periodic cell), ds/dt = H^-1 v, so the total velocity is v + L x.
@@ -44,7 +45,8 @@ import numpy as np
 from numba import njit, prange
 
 from .contact import (DAMPING, DISC_BLOCK, ENERGY, E_LOCAL, E_WORK, ERR_JUMP, ERR_NONFINITE, ERR_OVERFLOW,
-                      ERR_OVERLAP, FRICTION, NO_PAIR, N_PART, OK, SCATTER, SWITCHES, _set_blocks)
+                      ERR_OVERLAP, FRICTION, NO_PAIR, N_PART, OK, SCATTER, SWITCHES)
+from .balance import BALANCE_MIN_GAIN, BALANCE_WEIGHT, block_work, cycles, rebalance
 from .neighbours import (N_BOUND, bound_advance, bound_reset, max_displacement2, rebuild, rebuild_due,
                          rebuild_excluded, shift_pairs)
 
@@ -82,18 +84,20 @@ def cell_rate(Hm, H0, M, ctrl, kn, dt, Hdot):
             Hdot[a, a] = rate * Hm[a, a]
 
 
-def _drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS):
+def _drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS, bounds):
     """s += H^-1 v dt, wrapped into [0, 1) with the image counter (N, 2), over particle chunks, and the image
     shifts pS of the wrapped discs' pairs moved with them (neighbours.shift_pairs); returns a speed bound (m/s):
     sqrt(max_p |v_x|^2 + max_p |v_y|^2) >= |v_p| of every disc (for neighbours.bound_advance; NaN if a velocity
-    is NaN). Scratch: cvel (n_chunks, 3) int64 for the chunk maxima and wrap flags, vmax (2,) float64.
+    is NaN). Scratch: cvel (n_chunks, 3) int64 for the chunk maxima and wrap flags, vmax (2,) float64. The chunks
+    (= disc blocks) are split among the threads as the force pass splits them (bounds: _forces_kick_owned), so each
+    thread drifts the discs whose forces it adds next, and a slow core gets fewer here too.
     The wraps run after the parallel update, in chunk order: a pair's two discs may lie in chunks of different
     threads, and both may wrap in one step (a few discs wrap per step)."""
     n = s.shape[0]
     n_chunks = cvel.shape[0]
-    for c in prange(n_chunks):
-        p0, p1 = c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)
-        _drift_range(p0, p1, s, v, Hm, dt, cvel, c)
+    for t in prange(bounds.shape[0] - 1):
+        for c in range(bounds[t], bounds[t + 1]):
+            _drift_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), s, v, Hm, dt, cvel, c)
     for c in range(n_chunks):
         if cvel[c, 2] != 0:
             _wrap_range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK), s, img, csr_start, csr_ent, pS)
@@ -273,25 +277,27 @@ def _kick_failure(p0, p1, v_, w, r, jump_rate):
 def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta, fn,
                        inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
                        jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, dstart, dlist, pneed, mixed,
-                       eterm):
-    """Steps 4-5 in a parallel build. Thread t owns the discs lo <= p < hi of its blocks (contact._set_blocks)
-    and walks its blocks as the serial build does: each block's pairs, scattered into its own discs, then the
-    kick of the block's discs whose pairs are all its own. Its other discs (deferred: a pair with a first disc
-    below lo reaches them) wait until every thread is done; then the chunks holding them (mixed chunks), shared
-    out among all threads, gather those discs' pairs in key order from the stored pair forces (_gather_discs)
-    and kick them. Every disc's forces are added in key order from 0.0, and every chunk's local-damping energy
-    in particle order (a mixed chunk's terms wait in eterm until its last disc is kicked), so results are
-    bit-identical to the serial build's. Race-free: a thread reads the velocities of discs j >= lo only, and
-    kicks a disc during its pass only when no other thread's pair reads that disc.
-    dstart, dlist, pneed: the partition (_owned_discs); mixed (n_blocks,) int64, eterm (N, 3): scratch. The
-    arrays come as separate arguments: numba 0.68 with parallel=True dropped the last store into an array
-    unpacked from a tuple argument. Returns (code, index)."""
+                       eterm, bounds, spent):
+    """Steps 4-5 in a parallel build. Thread t owns the discs lo <= p < hi of its blocks (bounds[t] <= c <
+    bounds[t + 1]: balance.py) and walks them as the serial build does: each block's pairs, scattered into its own
+    discs, then the kick of the block's discs whose pairs are all its own. Its other discs (deferred: a pair with a
+    first disc below lo reaches them) wait until every thread is done; then the chunks holding them (mixed chunks),
+    shared out among all threads, gather those discs' pairs in key order from the stored pair forces
+    (_gather_discs) and kick them. Every disc's forces are added in key order from 0.0, and every chunk's
+    local-damping energy in particle order (a mixed chunk's terms wait in eterm until its last disc is kicked), so
+    results are bit-identical to the serial build's. Race-free: a thread reads the velocities of discs j >= lo only,
+    and kicks a disc during its pass only when no other thread's pair reads that disc.
+    dstart, dlist, pneed: the partition (_owned_discs) for the split bounds (sets + 1,) int64; spent (sets,) int64:
+    the cycles each set spent in its blocks (balance.cycles; 0 without a counter); mixed (n_blocks,) int64, eterm
+    (N, 3): scratch. The arrays come as separate arguments: numba 0.68 with parallel=True dropped the last store
+    into an array unpacked from a tuple argument. Returns (code, index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
     sets = scr.shape[0]
     alpha = law[L_ALPHA]
     for t in prange(sets):
-        c0, c1 = _set_blocks(t, sets, n_blocks)
+        start = cycles()
+        c0, c1 = bounds[t], bounds[t + 1]
         lo, hi = c0 * DISC_BLOCK, min(n, c1 * DISC_BLOCK)
         _zero_forces(lo, hi, F, tq)
         for c in range(c0, c1):
@@ -309,6 +315,7 @@ def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, sp
                 own_bad = _kick_some(p0, p1, dlist[dstart[c]:dstart[c + 1]], False, F, tq, v, w, inv_m, inv_I, r,
                                      alpha, dt, has_friction, track, jump_frac, eterm)
                 ccode[c] = 1 if own_bad else 0  # provisional, settled after the gather
+        spent[t] = cycles() - start
     if sets > 1:
         # the mixed chunks (all in later sets) shared out among all threads: each is finished by one of them
         n_mixed = 0
@@ -336,38 +343,56 @@ def _forces_kick_owned(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, sp
     return OK, -1
 
 
-def _owned_discs(npair, pi, csr_start, csr_ent, sets, dstart, dlist, pneed):
-    """The partition of a parallel build's discs among its sets (threads) for _forces_kick_owned, from the list:
-    disc p of set t is deferred iff some pair of p has a first disc below lo_t, the set's first disc (that pair
-    is another set's); p's CSR row is in key order, so its first pair has the smallest first disc.
+def _first_partners(pi, csr_start, csr_ent, first):
+    """first (N,) int64: first[p] = the smallest first disc of disc p's pairs (its CSR row is in key order, so
+    that of its first entry), or p if it has none (for _owned_discs: disc p of a set is deferred iff first[p] lies
+    below the set's first disc). Run after every rebuild."""
+    for p in range(first.shape[0]):
+        e0 = csr_start[p]
+        first[p] = pi[csr_ent[e0] >> 1] if csr_start[p + 1] > e0 else p
+
+
+def _owned_discs(npair, csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark):
+    """The partition of a parallel build's discs among its sets (threads) for _forces_kick_owned, from the list and
+    the split bounds (sets + 1,) (set t: blocks bounds[t] <= c < bounds[t + 1]): disc p of set t is deferred iff
+    some pair of p has a first disc below lo_t, the set's first disc (that pair is another set's): first[p] < lo_t
+    (_first_partners). The first set (lo = 0) has none.
     dlist[dstart[c]:dstart[c + 1]] = the deferred discs of chunk c (dstart: (n_blocks + 1,)), in order;
     pneed (>= npair + 1,) int64 = the pairs of deferred discs (whose forces their gather reads) in ascending order,
-    then contact.NO_PAIR to its end (the pair pass walks it: contact._store_listed)."""
+    then contact.NO_PAIR to its end (the pair pass walks it: contact._store_listed); on entry it holds the last
+    call's list or is all NO_PAIR, so only the entries up to the longer of the two are written.
+    mark (>= npair, a multiple of 8) uint8: zeros on entry and on return (scratch for the needed pairs, read eight
+    at a time: a new split costs O(deferred pairs + npair / 8), not two passes over the pairs; balance.py)."""
     n = dlist.shape[0]
     n_blocks = dstart.shape[0] - 1
-    pneed[:npair] = 0
+    sets = bounds.shape[0] - 1
     m = 0
-    for t in range(sets):
-        c0, c1 = _set_blocks(t, sets, n_blocks)
-        lo = c0 * DISC_BLOCK
-        for c in range(c0, c1):
+    for c in range(bounds[1]):
+        dstart[c] = 0
+    for t in range(1, sets):
+        lo = bounds[t] * DISC_BLOCK
+        for c in range(bounds[t], bounds[t + 1]):
             dstart[c] = m
             for p in range(c * PARTICLE_CHUNK, min(n, (c + 1) * PARTICLE_CHUNK)):
-                e0 = csr_start[p]
-                if csr_start[p + 1] > e0 and pi[csr_ent[e0] >> 1] < lo:
+                if first[p] < lo:
                     dlist[m] = p
                     m += 1
                     for e in range(csr_start[p], csr_start[p + 1]):
-                        pneed[csr_ent[e] >> 1] = 1
+                        mark[csr_ent[e] >> 1] = 1
     dstart[n_blocks] = m
-    # the marks compacted into the list in place (the q-th listed pair k has k >= q, so no mark is overwritten
-    # before it is read)
+    # the marks, in ascending order, into the list, and cleared; the words that hold none (most) cost one load
+    listed_before = np.searchsorted(pneed, NO_PAIR)
+    words = mark.view(np.uint64)
     q = 0
-    for k in range(npair):
-        if pneed[k] != 0:
-            pneed[q] = k
-            q += 1
-    pneed[q:] = NO_PAIR
+    for wd in range((npair + 7) >> 3):
+        if words[wd] != 0:
+            for k in range(wd << 3, (wd << 3) + 8):
+                if mark[k] != 0:
+                    pneed[q] = k
+                    q += 1
+            words[wd] = 0
+    for k in range(q, listed_before):
+        pneed[k] = NO_PAIR
 
 
 def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, tq, v, w, inv_m, inv_I, r,
@@ -470,10 +495,10 @@ def _assemble(csr_start, csr_ent, fpair, tcp, r, F, tq):
 def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp, delta,
                          fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac, has_friction, track,
                          jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx, store, dstart, dlist, pneed,
-                         mixed, eterm):
+                         mixed, eterm, bounds, spent):
     """Steps 4-5 in a serial (SCATTER) build, one pass: block c's pairs (scattered into F, tq), then chunk c's
     kick. Same arithmetic and order as _forces_kick_owned, and the same error precedence (any bad overlap
-    first, then the first kick error in particle order); dstart .. eterm are not read. Returns (code,
+    first, then the first kick error in particle order); dstart .. spent are not read. Returns (code,
     index)."""
     n = s.shape[0]
     n_blocks = part.shape[0]
@@ -508,10 +533,15 @@ def _forces_kick_scatter(npair, pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, 
 def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                pi, pj, pS, spring, meta, csr_start, csr_ent, s_ref, img_ref, H_ref, head, nxt,
                old_i, old_j, old_S, old_sp, fpair, tcp, delta, fn, inc, cdamp,
-               law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, scr):
-    """Advance n_steps steps in place (see module docstring). out (5,) int64 = [code, steps done, index, rebuilds,
-    displacement measures (skin tests that the bound could not settle)];
-    scr: the pair kernel's scratch (contact.pair_scratch, one set per thread).
+               law, ctrl, has_friction, track, skin, r_max, dt, overlap_frac, jump_frac, energy, out, scr, bounds, rate,
+               balance):
+    """Advance n_steps steps in place (see module docstring). out (6,) int64 = [code, steps done, index, rebuilds,
+    displacement measures (skin tests that the bound could not settle), moves of the split (balance)];
+    scr: the pair kernel's scratch (contact.pair_scratch, one set per thread); bounds (sets + 1,) int64: the split
+    of the blocks among the sets (set t: bounds[t] <= c < bounds[t + 1]; [0, n_blocks] for a serial build), rate
+    (sets,): each set's cycles per unit of work (0: none yet); with balance, a parallel build moves the split toward
+    the faster sets after each step (balance.rebalance), and both carry over to the next call. Results do not
+    depend on the split.
     Compiled by kernels.step_kernels(features): drift, forces_kick and pair_damping are that
     build's kernels (serial or parallel, with the scene's features). On a nonzero code the state is partly
     advanced and must be discarded by the caller."""
@@ -542,8 +572,17 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     pneed = np.empty(pi.shape[0] + 1 if n_own else 0, np.int64)
     mixed = np.empty(n_blocks if n_own else 0, np.int64)
     eterm = np.empty((n_own if ENERGY and DAMPING else 0, 3))
+    sets = bounds.shape[0] - 1
+    cut = np.empty(sets + 1, np.int64)  # balance.rebalance's scratch, and each set's cycles in the last step
+    spent = np.zeros(sets, np.int64)
+    work = np.empty(n_blocks + 1, np.int64)
+    mark = np.zeros(-(-pi.shape[0] // 8) * 8 if n_own else 0, np.uint8)
+    first = np.empty(n_own, np.int64)
     if not SCATTER:
-        owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], dstart, dlist, pneed)
+        pneed[:] = NO_PAIR
+        first_partners(pi, csr_start, csr_ent, first)
+        owned_discs(meta[0], csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
+        block_work(meta[0], pi, n_own, DISC_BLOCK, work)
     out[0] = OK
     out[2] = -1
     for step in range(n_steps):
@@ -559,7 +598,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                     M_old[a, b] = M[a, b]
         Hm[0, 0] += Hdot[0, 0] * dt
         Hm[1, 1] += Hdot[1, 1] * dt
-        speed = drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS)
+        speed = drift(s, img, v, Hm, dt, cvel, vmax, csr_start, csr_ent, pS, bounds)
         # the skin test measures the displacements only where the bound cannot exclude a rebuild (neighbours)
         u = bound_advance(bound, Hm, speed, dt) if bounded else np.inf
         if not rebuild_excluded(u, Hm, H_ref, skin, r_max):
@@ -576,16 +615,22 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 bound_reset(bound, Hm, 0.0)  # s_ref = s now
                 pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
                 if not SCATTER:
-                    owned_discs(meta[0], pi, csr_start, csr_ent, scr.shape[0], dstart, dlist, pneed)
+                    first_partners(pi, csr_start, csr_ent, first)
+                    owned_discs(meta[0], csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
+                    block_work(meta[0], pi, n_own, DISC_BLOCK, work)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,
                               has_friction, track, jump_frac, energy, part, first_bad, scr, cdl, ccode, cidx,
-                              store, dstart, dlist, pneed, mixed, eterm)
+                              store, dstart, dlist, pneed, mixed, eterm, bounds, spent)
         if code != OK:
             out[0] = code
             out[2] = p
             return
+        if not SCATTER and balance and sets > 1:
+            if rebalance(spent, rate, bounds, cut, work, BALANCE_WEIGHT, BALANCE_MIN_GAIN):
+                owned_discs(meta[0], csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
+                out[5] += 1
         if ENERGY and track:
             wk = 0.0
             for a in range(2):

@@ -38,7 +38,8 @@ workqueue on a busy machine). Both do the same arithmetic in the same order (fix
 combined in block order; a serial build scatters each pair's force into its discs as it goes, a parallel
 one does the same per thread into that thread's discs, and sums in key order, from the stored pair forces,
 the few discs that another thread's pairs reach: integrate._forces_kick_owned), so every disc's forces are
-added in the same key order and results are bit-identical for any thread count.
+added in the same key order and results are bit-identical for any thread count, and for any split of the
+blocks among the threads (balance.py moves it toward the faster ones).
 """
 from __future__ import annotations
 
@@ -163,7 +164,9 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
                        max_displacement2_chunks=jit(integrate._max_displacement2, g_integrate, True))
     for name in ("_kick_some", "_damping_energy", "_finish_chunk"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
-    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)  # serial: it runs at rebuilds only
+    # serial: they run at rebuilds and when the split moves (balance.py)
+    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)
+    g_integrate["first_partners"] = jit(integrate._first_partners, g_integrate)
     fk = integrate._forces_kick_owned if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)

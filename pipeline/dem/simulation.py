@@ -9,7 +9,8 @@ import numba
 import numpy as np
 
 from . import integrate as _int
-from .contact import (ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
+from .balance import equal_split
+from .contact import (DISC_BLOCK, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
 from .measure import contact_stats, stress as _stress
@@ -165,18 +166,23 @@ class Simulation:
         self._energy = np.zeros(N_ENERGY)
         self._F = np.zeros((n, 2))
         self._tq = np.zeros(n)
-        self._out = np.zeros(5, np.int64)
+        self._out = np.zeros(6, np.int64)
         self._pair_scratch = pair_scratch(1)
         self._backup = None  # _snapshot's arrays, reused from block to block
         self.step = 0
         # skin tests that measured every disc's displacement (the speed bound could not settle them: integrate)
         self.displacement_measures = 0
+        self.split_moves = 0  # moves of the split of the blocks among the threads (balance_threads)
         self._time_origin = 0.0
         self._step_origin = 0
         self.d50 = 2.0 * float(np.median(self._r))
         self.skin = 0.1 * self.d50 if skin is None else float(skin)
         self.converged = False
         self.threads = default_threads()
+        # on several threads, move the split of the disc blocks toward the faster threads after each step (the
+        # cores of a shared machine run at different speeds); results do not depend on it (balance.py)
+        self.balance_threads = True
+        self._split = (np.zeros(0, np.int64), np.zeros(0))  # _split_of
         # True: the step loop compiled for the features this scene uses (kernels.py); False: the general
         # build; a kernels.Features: that build (it must be able to run the law; parallel is set per block)
         self.specialise = True
@@ -403,6 +409,20 @@ class Simulation:
         t = min(int(self.threads), numba.config.NUMBA_NUM_THREADS, self.n_particles // MIN_PARTICLES_PER_THREAD)
         return max(1, t)
 
+    def _split_of(self, sets):
+        """(bounds (sets + 1,) int64, rate (sets,)): the split of the disc blocks among ``sets`` sets that the last
+        block of steps left (balance.py), or the equal one, with no rates, if it was for another number of sets or
+        is not a split of this scene's blocks."""
+        n_blocks = -(-self.n_particles // DISC_BLOCK)
+        bounds, rate = self._split
+        if not (bounds.shape == (sets + 1,) and bounds[0] == 0 and bounds[-1] == n_blocks
+                and np.all(np.diff(bounds) >= 0)):
+            bounds = np.empty(sets + 1, np.int64)
+            equal_split(bounds, n_blocks)
+            rate = np.zeros(sets)
+            self._split = bounds, rate
+        return bounds, rate
+
     def _run_block(self, n, ctrl, backup):
         """One engine call (retried with a bigger list on overflow); returns the backup of the block start."""
         while True:
@@ -418,10 +438,12 @@ class Simulation:
                                      self._F, self._tq, self._H, self._Hdot, self._M, self._H0, *nl.arrays(),
                                      self._fpair, self._tcp, self._delta, self._fn, self._inc, self._cdamp, la, ctrl,
                                      bool(la[2] > 0), self.track_energy, nl.skin, nl.r_max, self.dt,
-                                     _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out, self._pair_scratch)
+                                     _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out, self._pair_scratch,
+                                     *self._split_of(sets), bool(self.balance_threads))
             code = int(out[0])
             if code == OK:
                 self.displacement_measures += int(out[4])
+                self.split_moves += int(out[5])
                 return backup
             at = self.step + int(out[1]) + 1
             idx = int(out[2])

@@ -24,6 +24,7 @@ def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeyp
     ratios = np.array(res["serial_ms_per_step_runs"]) / np.array(res["ms_per_step_runs"])
     assert res["speedup_median"] == pytest.approx(np.median(ratios))
     assert res["identical_state"] is True  # 1 and 2 threads, 14 steps each, bit for bit
+    assert res["timed_steps"] == 12 and 0 <= res["split_moves"] <= 12  # at most one move of the split a step
     for key in ("serial", "parallel"):  # what each segment had of the machine, a figure per round
         use, steal = np.array(res[key + "_cpu_use_runs"]), res[key + "_steal_share_runs"]
         assert use.shape == (3,) and len(steal) == 3 and np.all(use > 0)

@@ -12,7 +12,7 @@ import pytest
 from pipeline.bench.scene import hex_scene
 from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation
 from pipeline.dem import simulation
-from pipeline.dem import integrate
+from pipeline.dem import balance, integrate
 from pipeline.dem.contact import DISC_BLOCK, NO_PAIR, _set_blocks
 from pipeline.dem.kernels import Features, step_kernels
 
@@ -132,59 +132,81 @@ def test_assemble_equals_the_serial_scatter(name):
         np.testing.assert_array_equal(a, b)
 
 
-def _partition_by_brute_force(nl, n, sets):
+def _equal_split(sets, n_blocks):
+    return np.array([_set_blocks(t, sets, n_blocks)[0] for t in range(sets)] + [n_blocks], np.int64)
+
+
+# splits of the shuffled scene's 4 blocks: equal ones for 1 - 4 sets, and uneven ones, as balance.rebalance makes
+_SPLITS = {"1 set": [0, 4], "2 sets": [0, 2, 4], "3 sets": [0, 2, 3, 4], "4 sets": [0, 1, 2, 3, 4],
+           "2 sets, 1 + 3": [0, 1, 4], "2 sets, 3 + 1": [0, 3, 4], "3 sets, 1 + 1 + 2": [0, 1, 2, 4],
+           "3 sets, one empty": [0, 2, 2, 4]}
+
+
+def _partition_by_brute_force(nl, n, bounds):
     """(deferred discs, needed pairs) of integrate._owned_discs, from the pair list alone: a disc of set t is
     deferred iff a pair reaching it has its first disc below the set's first disc."""
     m = nl.n_pairs
     pi, pj = nl.i[:m].astype(np.int64), nl.j[:m].astype(np.int64)
-    n_blocks = -(-n // DISC_BLOCK)
     lo_of_disc = np.empty(n, np.int64)
-    for t in range(sets):
-        c0, c1 = _set_blocks(t, sets, n_blocks)
+    for c0, c1 in zip(bounds[:-1], bounds[1:]):
         lo_of_disc[c0 * DISC_BLOCK:min(n, c1 * DISC_BLOCK)] = c0 * DISC_BLOCK
     deferred = np.zeros(n, bool)
     np.logical_or.at(deferred, pj, pi < lo_of_disc[pj])  # (a pair's first disc i lies in its own set)
     return np.flatnonzero(deferred), deferred[pi] | deferred[pj], lo_of_disc, pi, pj
 
 
-def _owned_by_python(sim, sets):
-    nl, n = sim._nl, sim.n_particles
-    n_blocks = -(-n // DISC_BLOCK)
-    dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i) + 1, 7, np.int64)
-    integrate._owned_discs(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
+def _owned_arrays(sim):
+    """dstart, dlist, pneed (all NO_PAIR, as the step loop starts it), the zeroed marks and each disc's first
+    partner (integrate._first_partners) for _owned_discs."""
+    nl, n, cap = sim._nl, sim.n_particles, len(sim._nl.i)
+    first = np.full(n, -1, np.int64)
+    integrate._first_partners(nl.i, nl.csr_start, nl.csr_ent, first)
+    return (np.full(-(-n // DISC_BLOCK) + 1, -1), np.full(n, -1), np.full(cap + 1, NO_PAIR, np.int64),
+            np.zeros(-(-cap // 8) * 8, np.uint8), first)
+
+
+def _owned_by_python(sim, bounds, arrays=None):
+    nl = sim._nl
+    dstart, dlist, pneed, mark, first = _owned_arrays(sim) if arrays is None else arrays
+    integrate._owned_discs(nl.n_pairs, nl.csr_start, nl.csr_ent, first, np.asarray(bounds, np.int64), dstart, dlist,
+                           pneed, mark)
+    assert not mark.any()  # the marks are left as they came: zeros
     return dstart, dlist[:dstart[-1]], pneed
 
 
 class TestOwnedDiscs:
     """integrate._owned_discs: which discs of each thread wait for the gather, and which pair forces it reads."""
 
-    @pytest.mark.parametrize("sets", [2, 4])
-    def test_compiled_equals_python(self, sets):
+    @pytest.mark.parametrize("split", ["2 sets", "4 sets", "2 sets, 1 + 3"])
+    def test_compiled_equals_python(self, split):
         """The build's compiled _owned_discs (as the step loop calls it) writes what its source computes, the
         last entry of dstart included."""
         pos, r, H = _shuffled_scene()
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
                          dt=1e-7, skin=5e-5)
-        nl, n = sim._nl, len(r)
-        n_blocks = -(-n // DISC_BLOCK)
-        compiled = step_kernels(Features(parallel=True)).run_block.py_func.__globals__["owned_discs"]
-        dstart, dlist, pneed = np.full(n_blocks + 1, -1), np.full(n, -1), np.full(len(nl.i) + 1, 7, np.int64)
-        compiled(nl.n_pairs, nl.i, nl.csr_start, nl.csr_ent, sets, dstart, dlist, pneed)
-        want = _owned_by_python(sim, sets)
+        nl = sim._nl
+        build = step_kernels(Features(parallel=True)).run_block.py_func.__globals__
+        dstart, dlist, pneed, mark, first = _owned_arrays(sim)
+        first[:] = -1
+        build["first_partners"](nl.i, nl.csr_start, nl.csr_ent, first)
+        build["owned_discs"](nl.n_pairs, nl.csr_start, nl.csr_ent, first, np.array(_SPLITS[split], np.int64), dstart,
+                             dlist, pneed, mark)
+        want = _owned_by_python(sim, _SPLITS[split])
         np.testing.assert_array_equal(dstart, want[0])
         np.testing.assert_array_equal(dlist[:dstart[-1]], want[1])
         np.testing.assert_array_equal(pneed, want[2])
-        assert dstart[-1] > 0
+        assert dstart[-1] > 0 and not mark.any()
 
-    @pytest.mark.parametrize("sets", [1, 2, 3, 4])
-    def test_partition_matches_brute_force(self, sets):
+    @pytest.mark.parametrize("split", list(_SPLITS))
+    def test_partition_matches_brute_force(self, split):
         pos, r, H = _shuffled_scene()
         sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
                          dt=1e-7, skin=5e-5)
         nl, n = sim._nl, len(r)
         n_blocks = -(-n // DISC_BLOCK)
-        dstart, dlist, pneed = _owned_by_python(sim, sets)
-        want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, sets)
+        bounds = _SPLITS[split]
+        dstart, dlist, pneed = _owned_by_python(sim, bounds)
+        want, need, lo_of_disc, pi, pj = _partition_by_brute_force(nl, n, bounds)
         np.testing.assert_array_equal(dlist, want)
         # the needed pairs in ascending order, then NO_PAIR to the end (the pair pass walks the list)
         listed = np.flatnonzero(need)
@@ -193,7 +215,7 @@ class TestOwnedDiscs:
         for c in range(n_blocks):  # each chunk's slice holds its own deferred discs
             got = dlist[dstart[c]:dstart[c + 1]]
             assert np.all(got // DISC_BLOCK == c)
-        assert (len(want) == 0) == (sets == 1)
+        assert (len(want) == 0) == (len(bounds) == 2)
         # the race-freedom property: every pair of a disc that is not deferred is computed by that disc's own set
         ok = np.ones(n, bool)
         ok[want] = False
@@ -201,19 +223,35 @@ class TestOwnedDiscs:
             sel = ok[a]
             assert np.all(pi[sel] >= lo_of_disc[a[sel]])
 
+    def test_a_new_split_rewrites_the_last(self):
+        """The step loop re-partitions in place when the split moves: from a split with many deferred discs to
+        one with fewer and back, each result equals a fresh partition (pneed's stale tail is NO_PAIR again)."""
+        pos, r, H = _shuffled_scene()
+        sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
+                         dt=1e-7, skin=5e-5)
+        arrays = _owned_arrays(sim)
+        for split in ("4 sets", "2 sets, 3 + 1", "3 sets, 1 + 1 + 2", "1 set"):
+            got = _owned_by_python(sim, _SPLITS[split], arrays)
+            for a, b in zip(got, _owned_by_python(sim, _SPLITS[split])):
+                np.testing.assert_array_equal(a, b, err_msg=split)
+
 
 _SHUFFLED_CONTROL = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.0), target_stress=(1e5, 0.0),
                                 servo_gain=1e-2, max_strain_rate=50.0)
 
 
-def _stepped_shuffled(law, used, specialise=True):
+def _stepped_shuffled(law, used, specialise=True, split=None):
     """The shuffled scene after 500 steps with ``used`` sets of blocks (1: the serial build; the caller replaces
-    simulation._numba_threads, so any count runs on the threads numba has) and the build choice ``specialise``."""
+    simulation._numba_threads, so any count runs on the threads numba has) and the build choice ``specialise``;
+    split: the blocks of each set (bounds), held fixed (else the equal split, moved by balance.rebalance)."""
     pos, r, H = _shuffled_scene()
     sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
                      velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
     sim.specialise = specialise
     sim._threads_used = lambda: used
+    if split is not None:
+        sim._split = (np.array(split, np.int64), np.zeros(used))
+        sim.balance_threads = False
     sim.run(500, _SHUFFLED_CONTROL, record_every=250)
     return sim
 
@@ -227,12 +265,28 @@ def _assert_same_forces(a, b):
 @pytest.mark.parametrize("sets", [2, 3, 4])
 def test_more_sets_than_threads_bit_identical(monkeypatch, sets):
     """A parallel build run with 2, 3 or 4 sets of blocks (as many threads would use, whatever numba has) on the
-    shuffled scene, where discs wait for pairs of several earlier sets, equals the serial build bit for bit."""
+    shuffled scene, where discs wait for pairs of several earlier sets, equals the serial build bit for bit, its
+    split of the blocks free to move after each step (Simulation.balance_threads)."""
     law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
     monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
     serial, parallel = (_stepped_shuffled(law, used) for used in (1, sets))
     assert not serial.features().parallel and parallel.features().parallel
     assert parallel._pair_scratch.shape[0] == sets
+    if balance.HAS_CYCLES:  # the run timed its sets, so the split was free to move (test_balance.py)
+        assert np.all(parallel._split[1] > 0.0)
+    _assert_same_forces(serial, parallel)
+
+
+@pytest.mark.parametrize("split", ["2 sets, 1 + 3", "2 sets, 3 + 1", "3 sets, 1 + 1 + 2", "3 sets, one empty"])
+def test_uneven_splits_bit_identical(monkeypatch, split):
+    """A parallel build whose blocks are split unevenly among its sets (as balance.rebalance leaves them; held
+    fixed here) equals the serial build bit for bit on the shuffled scene."""
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
+    monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
+    bounds = np.array(_SPLITS[split], np.int64)
+    serial = _stepped_shuffled(law, 1)
+    parallel = _stepped_shuffled(law, len(bounds) - 1, split=bounds)
+    np.testing.assert_array_equal(parallel._split[0], bounds)  # held: the run did not move it
     _assert_same_forces(serial, parallel)
 
 
@@ -262,7 +316,7 @@ def test_kick_failure_in_a_mixed_chunk_reported_as_serial(monkeypatch, sets, whe
     control = CellControl(mode=("strain", "strain"), strain_rate=(0.0, 0.0))
     monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
     probe = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=5e-5)
-    dstart, dlist, _ = _owned_by_python(probe, sets)
+    dstart, dlist, _ = _owned_by_python(probe, _equal_split(sets, 4))
     c = next(c for c in range(len(dstart) - 1) if dstart[c + 1] > dstart[c])  # the first mixed chunk
     deferred = dlist[dstart[c]:dstart[c + 1]]
     own = np.setdiff1d(np.arange(c * DISC_BLOCK, min(len(r), (c + 1) * DISC_BLOCK)), deferred)
