@@ -3,8 +3,10 @@
 Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step.
 Modules: space (periodic cell), neighbours (Verlet cell list), contact (contact law kernel),
 integrate (step loop, cell control, energy bookkeeping), kernels (the step loop compiled for the
-features a scene uses: friction, damping, energy bookkeeping; serial or parallel), measure, stability,
-cache (where numba keeps the compiled code: one folder per version of the sources, shared by every copy).
+features a scene uses: friction, damping, energy bookkeeping; serial or parallel), balance (the split of
+the disc blocks among a parallel build's threads, moved toward the faster ones), memory (prefetch, huge
+pages), measure, stability, cache (where numba keeps the compiled code: one folder per version of the
+sources, shared by every copy).
 Threads: Simulation.threads (default $DEM_THREADS or 1); results are bit-identical for any thread count.
 """
 import numba as _numba
