@@ -429,7 +429,7 @@ def _print_result(res: dict) -> None:
           + ("" if res["track_energy"] else "  (no energy counters)"))
     print(f"        neighbour rebuilds {res['neighbour_rebuilds']} (skin tests measured on "
           f"{res['displacement_measures']} of {res['repeats'] * res['steps']} steps)  "
-          + (f"thread split moved {res['split_moves']} times  " if res["threads"] > 1 else "")
+          + (f"thread split moved {res['split_moves']} times  " if "P1" in res["build"] else "")
           + f"peak RSS {res['peak_rss_bytes'] / 2**20:.0f} MiB  engine arrays {res['engine_bytes'] / 2**20:.1f} MiB")
     if "lammps_ms_per_step" in res:
         print(f"LAMMPS: {res['lammps_ms_per_step']:.4f} ms/step (best of "

@@ -362,7 +362,8 @@ def _owned_discs(npair, csr_start, csr_ent, first, bounds, dstart, dlist, pneed,
     then contact.NO_PAIR to its end (the pair pass walks it: contact._store_listed); on entry it holds the last
     call's list or is all NO_PAIR, so only the entries up to the longer of the two are written.
     mark (>= npair, a multiple of 8) uint8: zeros on entry and on return (scratch for the needed pairs, read eight
-    at a time: a new split costs O(deferred pairs + npair / 8), not two passes over the pairs; balance.py)."""
+    at a time: a new split costs O(discs of the later sets + deferred pairs + npair / 8), not two passes over the
+    pairs; balance.py)."""
     n = dlist.shape[0]
     n_blocks = dstart.shape[0] - 1
     sets = bounds.shape[0] - 1
@@ -573,8 +574,8 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     mixed = np.empty(n_blocks if n_own else 0, np.int64)
     eterm = np.empty((n_own if ENERGY and DAMPING else 0, 3))
     sets = bounds.shape[0] - 1
-    cut = np.empty(sets + 1, np.int64)  # balance.rebalance's scratch, and each set's cycles in the last step
-    spent = np.zeros(sets, np.int64)
+    cut = np.empty(sets + 1, np.int64)  # balance.rebalance's scratch
+    spent = np.zeros(sets, np.int64)  # each set's cycles in the last step's force pass
     work = np.empty(n_blocks + 1, np.int64)
     mark = np.zeros(-(-pi.shape[0] // 8) * 8 if n_own else 0, np.uint8)
     first = np.empty(n_own, np.int64)

@@ -9,7 +9,7 @@ import numba
 import numpy as np
 
 from . import integrate as _int
-from .balance import equal_split
+from .balance import balances, equal_split
 from .contact import (DISC_BLOCK, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
@@ -180,7 +180,7 @@ class Simulation:
         self.converged = False
         self.threads = default_threads()
         # on several threads, move the split of the disc blocks toward the faster threads after each step (the
-        # cores of a shared machine run at different speeds); results do not depend on it (balance.py)
+        # cores of a shared machine run at different speeds; where balance.balances()); results do not depend on it
         self.balance_threads = True
         self._split = (np.zeros(0, np.int64), np.zeros(0))  # _split_of
         # True: the step loop compiled for the features this scene uses (kernels.py); False: the general
@@ -415,8 +415,8 @@ class Simulation:
         is not a split of this scene's blocks."""
         n_blocks = -(-self.n_particles // DISC_BLOCK)
         bounds, rate = self._split
-        if not (bounds.shape == (sets + 1,) and bounds[0] == 0 and bounds[-1] == n_blocks
-                and np.all(np.diff(bounds) >= 0)):
+        if not (bounds.dtype == np.int64 and bounds.shape == (sets + 1,) and bounds[0] == 0 and bounds[-1] == n_blocks
+                and np.all(np.diff(bounds) >= 0) and rate.dtype == np.float64 and rate.shape == (sets,)):
             bounds = np.empty(sets + 1, np.int64)
             equal_split(bounds, n_blocks)
             rate = np.zeros(sets)
@@ -439,7 +439,7 @@ class Simulation:
                                      self._fpair, self._tcp, self._delta, self._fn, self._inc, self._cdamp, la, ctrl,
                                      bool(la[2] > 0), self.track_energy, nl.skin, nl.r_max, self.dt,
                                      _OVERLAP_FRACTION, _JUMP_FRACTION, self._energy, out, self._pair_scratch,
-                                     *self._split_of(sets), bool(self.balance_threads))
+                                     *self._split_of(sets), bool(self.balance_threads) and balances())
             code = int(out[0])
             if code == OK:
                 self.displacement_measures += int(out[4])

@@ -72,6 +72,16 @@ class TestRebalance:
         assert not rebalance(np.zeros(2, np.int64), rate, bounds, np.empty(3, np.int64), work, 0.3, 0.02)
         np.testing.assert_array_equal(bounds, [0, 4, 8])
         assert not rate.any()
+        rate[:] = 100.0  # one set without a measure: no rate changes, not even the other set's
+        assert not rebalance(np.array([10**6, 0], np.int64), rate, bounds, np.empty(3, np.int64), work, 0.3, 0.02)
+        np.testing.assert_array_equal(rate, [100.0, 100.0])
+
+    def test_a_set_without_blocks_gets_the_equal_split(self):
+        work = _work(np.full(6, 100))
+        bounds, rate = np.array([0, 3, 3, 6], np.int64), np.array([50.0, 60.0, 70.0])
+        assert rebalance(np.array([100, 100, 100], np.int64), rate, bounds, np.empty(4, np.int64), work, 0.3, 0.02)
+        np.testing.assert_array_equal(bounds, [0, 2, 4, 6])
+        assert not rate.any()  # measured on the old split: forgotten
 
     def test_equal_rates_keep_an_even_split(self):
         work = _work(np.full(8, 100))
@@ -105,13 +115,10 @@ class TestRebalance:
         assert bounds[0] == 0 and bounds[-1] == 40 and np.all(np.diff(bounds) >= 1)
         after = _times(rate, bounds, work)
         assert after.max() < 0.8 * before
-        # no boundary one block either way would do better (each sits at the block nearest its goal)
-        for t in (1, 2):
-            for d in (-1, 1):
-                b = bounds.copy()
-                b[t] += d
-                if np.all(np.diff(b) >= 1):
-                    assert _times(rate, b, work).max() >= after.max() - rate.max() * units.max()
+        # each boundary is the block boundary nearest its goal: set t's share of the work is (1 / r_t) / sum (1 / r)
+        goals = work[-1] * np.cumsum(1.0 / rate)[:-1] / np.sum(1.0 / rate)
+        for b, goal in zip(bounds[1:-1], goals):
+            assert abs(work[b] - goal) <= np.abs(work - goal).min()
 
     def test_extreme_rates_leave_every_set_a_block(self):
         work = _work(np.full(6, 100))
@@ -128,8 +135,9 @@ class TestRebalance:
         np.testing.assert_allclose(rate, [100 + 0.3 * 20, 100.0])
         rate[:] = 100.0
         bounds = _split(2, 8)
-        rebalance(np.array([10**9, 40_000], np.int64), rate, bounds, cut, work, 0.3, 0.02)
-        np.testing.assert_allclose(rate, [100 + 0.3 * 300, 100.0])  # at most 4 x the average counts
+        rebalance(np.array([10**9, 4], np.int64), rate, bounds, cut, work, 0.3, 0.02)
+        # a measure counts as at most 2 x and at least half the average
+        np.testing.assert_allclose(rate, [100 + 0.3 * 100, 100 - 0.3 * 50])
 
     def test_small_gains_do_not_move(self):
         """A predicted gain under min_gain leaves the split (a move costs a new partition)."""

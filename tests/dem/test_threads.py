@@ -240,10 +240,11 @@ _SHUFFLED_CONTROL = CellControl(mode=("stress", "strain"), strain_rate=(0.0, 20.
                                 servo_gain=1e-2, max_strain_rate=50.0)
 
 
-def _stepped_shuffled(law, used, specialise=True, split=None):
+def _stepped_shuffled(law, used, specialise=True, split=None, rates=None):
     """The shuffled scene after 500 steps with ``used`` sets of blocks (1: the serial build; the caller replaces
     simulation._numba_threads, so any count runs on the threads numba has) and the build choice ``specialise``;
-    split: the blocks of each set (bounds), held fixed (else the equal split, moved by balance.rebalance)."""
+    split: the blocks of each set (bounds), held fixed; rates: the sets' cycles per unit of work to start the
+    balance from, with the split free to move (neither: the equal split, free to move)."""
     pos, r, H = _shuffled_scene()
     sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-7, skin=2e-5,
                      velocities=np.random.default_rng(0).normal(0, 1.0, (len(r), 2)))
@@ -252,6 +253,8 @@ def _stepped_shuffled(law, used, specialise=True, split=None):
     if split is not None:
         sim._split = (np.array(split, np.int64), np.zeros(used))
         sim.balance_threads = False
+    if rates is not None:
+        sim._split = (sim._split_of(used)[0], np.array(rates, np.float64))
     sim.run(500, _SHUFFLED_CONTROL, record_every=250)
     return sim
 
@@ -288,6 +291,47 @@ def test_uneven_splits_bit_identical(monkeypatch, split):
     parallel = _stepped_shuffled(law, len(bounds) - 1, split=bounds)
     np.testing.assert_array_equal(parallel._split[0], bounds)  # held: the run did not move it
     _assert_same_forces(serial, parallel)
+
+
+@pytest.mark.skipif(not balance.HAS_CYCLES, reason="no cycle counter here: the split never moves")
+@pytest.mark.parametrize("rates, moves", [([1.0, 1e6], 3), ([1.0, 1.0, 1e6], 1)], ids=["2 sets", "3 sets"])
+def test_a_moving_split_bit_identical(monkeypatch, rates, moves):
+    """The split moving in the middle of a run leaves the results as they were. Started from rates that call the
+    last set a million times slower than the others, the balance moves the split on the first step (2 sets: to 3 + 1
+    blocks; the shuffled scene's low blocks hold most pairs, since a pair's first disc is its lower one) and, with
+    2 sets, back to 1 + 3 as the measured rates take over (at most 2 x a step; it took 2 moves there, tried); the run
+    equals the serial build bit for bit."""
+    law = ContactLaw(kn=KN, kt=KT, friction=0.5, normal_damping=0.1, tangential_damping=0.1, local_damping=0.05)
+    monkeypatch.setattr(simulation, "_numba_threads", lambda t: contextlib.nullcontext())
+    monkeypatch.setattr(simulation, "balances", lambda: True)  # whichever threading layer numba has picked
+    serial = _stepped_shuffled(law, 1)
+    parallel = _stepped_shuffled(law, len(rates), rates=rates)
+    assert parallel.split_moves >= moves
+    _assert_same_forces(serial, parallel)
+
+
+def test_the_split_carries_over_and_a_bad_one_is_replaced():
+    """Simulation._split_of: the split a block of steps left is the next block's; one for another number of sets,
+    or not a split of the scene's blocks (wrong ends, decreasing, another dtype or rate length), gives way to the
+    equal split with no rates."""
+    pos, r, H = _shuffled_scene()  # 4096 discs: 4 blocks
+    sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=ContactLaw(kn=KN, kt=KT, friction=0.5),
+                     dt=1e-7, skin=5e-5)
+    bounds, rate = sim._split_of(2)
+    np.testing.assert_array_equal(bounds, [0, 2, 4])
+    assert rate.shape == (2,) and not rate.any()
+    sim._split = (np.array([0, 1, 4], np.int64), np.array([5.0, 6.0]))
+    bounds, rate = sim._split_of(2)
+    np.testing.assert_array_equal(bounds, [0, 1, 4])
+    np.testing.assert_array_equal(rate, [5.0, 6.0])
+    for bad in [(np.array([0, 1, 4], np.int64), np.zeros(3)), (np.array([0.0, 1.0, 4.0]), np.zeros(2)),
+                (np.array([0, 3, 2], np.int64), np.zeros(2)), (np.array([0, 1, 3], np.int64), np.zeros(2)),
+                (np.array([1, 2, 4], np.int64), np.zeros(2))]:
+        sim._split = bad
+        bounds, rate = sim._split_of(2)
+        np.testing.assert_array_equal(bounds, [0, 2, 4])
+        assert bounds.dtype == np.int64 and rate.shape == (2,) and not rate.any()
+    np.testing.assert_array_equal(sim._split_of(3)[0], _equal_split(3, 4))  # another number of sets
 
 
 @pytest.mark.parametrize("sets", [1, 3])
