@@ -396,6 +396,14 @@ def _owned_discs(npair, csr_start, csr_ent, first, bounds, dstart, dlist, pneed,
         pneed[k] = NO_PAIR
 
 
+def _list_partition(npair, pi, csr_start, csr_ent, bounds, first, dstart, dlist, pneed, mark, work):
+    """What a parallel build derives from a new list: each disc's first partner (_first_partners), the partition
+    for the split (_owned_discs) and the blocks' work for the balance (balance.block_work)."""
+    _first_partners(pi, csr_start, csr_ent, first)
+    _owned_discs(npair, csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
+    block_work(npair, pi, first.shape[0], DISC_BLOCK, work)
+
+
 def _finish_chunk(p0, p1, deferred, own_bad, csr_start, csr_ent, fpair, tcp, F, tq, v, w, inv_m, inv_I, r,
                   alpha, dt, has_friction, track, jump_frac, eterm):
     """The rest of mixed chunk p0 <= p < p1 once every pair is done: its deferred discs gathered (_gather_discs)
@@ -581,9 +589,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
     first = np.empty(n_own, np.int64)
     if not SCATTER:
         pneed[:] = NO_PAIR
-        first_partners(pi, csr_start, csr_ent, first)
-        owned_discs(meta[0], csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
-        block_work(meta[0], pi, n_own, DISC_BLOCK, work)
+        list_partition(meta[0], pi, csr_start, csr_ent, bounds, first, dstart, dlist, pneed, mark, work)
     out[0] = OK
     out[2] = -1
     for step in range(n_steps):
@@ -616,9 +622,7 @@ def _run_block(n_steps, s, img, v, w, r, inv_m, inv_I, F, tq, Hm, Hdot, M, H0,
                 bound_reset(bound, Hm, 0.0)  # s_ref = s now
                 pair_damping(meta[0], pi, pj, inv_m, kn, law[L_BN], cdamp)
                 if not SCATTER:
-                    first_partners(pi, csr_start, csr_ent, first)
-                    owned_discs(meta[0], csr_start, csr_ent, first, bounds, dstart, dlist, pneed, mark)
-                    block_work(meta[0], pi, n_own, DISC_BLOCK, work)
+                    list_partition(meta[0], pi, csr_start, csr_ent, bounds, first, dstart, dlist, pneed, mark, work)
         store = step == n_steps - 1  # the pair outputs that only the block's end reads (contact._add_pairs)
         code, p = forces_kick(meta[0], pi, pj, pS, s, v, w, r, inv_m, inv_I, Hm, Hdot, spring, fpair, tcp,
                               delta, fn, inc, cdamp, csr_start, csr_ent, F, tq, M, law, dt, overlap_frac,

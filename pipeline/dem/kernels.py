@@ -165,8 +165,9 @@ def build(features: Features, *, cache: bool = True) -> Kernels:
     for name in ("_kick_some", "_damping_energy", "_finish_chunk"):
         g_integrate[name] = jit(getattr(integrate, name), g_integrate)
     # serial: they run at rebuilds and when the split moves (balance.py)
-    g_integrate["owned_discs"] = jit(integrate._owned_discs, g_integrate)
-    g_integrate["first_partners"] = jit(integrate._first_partners, g_integrate)
+    for name in ("_owned_discs", "_first_partners"):
+        g_integrate[name] = g_integrate[name[1:]] = jit(getattr(integrate, name), g_integrate)
+    g_integrate["list_partition"] = jit(integrate._list_partition, g_integrate)
     fk = integrate._forces_kick_owned if features.parallel else integrate._forces_kick_scatter
     g_integrate["forces_kick"] = jit(fk, g_integrate, True)  # the blocks loop of a parallel build is a prange
     run_block = jit(integrate._run_block, g_integrate)
