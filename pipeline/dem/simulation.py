@@ -90,6 +90,12 @@ _BACKUP = ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair",
 _PAIR_OUTPUTS = ("fpair", "tcp", "delta", "fn", "inc", "cdamp")  # (list capacity, ...) arrays
 
 
+def _speed2(v):
+    """|v|^2 (N,) of the rows of v (N, 2), with the bits of (v ** 2).sum(1): a + b either way. numpy's reduction over an
+    axis of length 2 took 0.98 ms at 64000 discs, this 0.14 ms (measure() runs once per block of steps)."""
+    return v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+
+
 @contextmanager
 def _numba_threads(n):
     """numba's thread count set to n for the duration (restored after)."""
@@ -574,7 +580,7 @@ class Simulation:
         p = 0.5 * (sig[0, 0] + sig[1, 1])
         rate = self._Hdot[1, 1] / self._H[1, 1]
         out = dict(step=self.step, time=self.time, cell=self._H.copy(), stress=sig,
-                   kinetic_energy=0.5 * float(np.sum(self._m * (self._v ** 2).sum(1))),
+                   kinetic_energy=0.5 * float(np.sum(self._m * _speed2(self._v))),
                    rotational_kinetic_energy=0.5 * float(np.sum(self._I * self._w ** 2)),
                    unbalanced_force_ratio=ratio, coordination=2.0 * nc / self.n_particles,
                    coordination_no_rattlers=znr, n_contacts=nc, mean_overlap=mov, max_overlap=xov,

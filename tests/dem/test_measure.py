@@ -97,3 +97,30 @@ class TestSpringInput:
         from pipeline.dem.simulation import _spring_along_tangent
         with pytest.raises(ValueError, match=r"\(3,\) N.*\(3, 2\) N"):
             _spring_along_tangent(np.zeros(6), 3, lambda: np.zeros((3, 2)))
+
+
+def test_kinetic_energies_of_given_velocities():
+    """E_k = sum m |v|^2 / 2 with m = rho pi r^2 t, E_rot = sum I w^2 / 2 with I = m r^2 / 2 (discs), against a
+    sum in exact rationals; |v|^2 keeps the bits of numpy's (v ** 2).sum(1), special values included."""
+    from fractions import Fraction
+
+    from pipeline.dem.simulation import _speed2
+    R, delta = 1.5e-3, 2e-5
+    pos, H, a = hex_lattice(8, 6, R, delta)
+    rng = np.random.default_rng(3)
+    n = len(pos)
+    radii = R * (1.0 + 0.1 * rng.random(n))
+    v = rng.normal(0.0, 0.2, (n, 2))
+    w = rng.normal(0.0, 50.0, n)
+    sim = Simulation(pos, radii, H, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=1e-6,
+                     velocities=v, spins=w)
+    m = sim.measure()
+    mass = [Fraction(RHO) * Fraction(np.pi) * Fraction(r) ** 2 * Fraction(THICK) for r in radii]
+    ek = sum(mk * (Fraction(x) ** 2 + Fraction(y) ** 2) for mk, (x, y) in zip(mass, v)) / 2
+    er = sum(mk * Fraction(r) ** 2 / 2 * Fraction(s) ** 2 for mk, r, s in zip(mass, radii, w)) / 2
+    assert m["kinetic_energy"] == pytest.approx(float(ek), rel=1e-13)
+    assert m["rotational_kinetic_energy"] == pytest.approx(float(er), rel=1e-13)
+    odd = np.array([[np.inf, 1.0], [np.nan, 0.0], [-0.0, -0.0], [5e-324, -3e-308], [1e200, 1e200], [-2.5, 3.0]])
+    with np.errstate(over="ignore"):  # 1e200 ** 2 overflows to inf in both
+        np.testing.assert_array_equal(_speed2(odd).view(np.int64), (odd ** 2).sum(1).view(np.int64))
+    np.testing.assert_array_equal(_speed2(v).view(np.int64), (v ** 2).sum(1).view(np.int64))
