@@ -82,7 +82,8 @@ def _pair_forces(npair, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     normal dashpot coefficient of each pair (pair_damping, kept with the list);
     M (2, 2) N*1 = sum_c f (x) d (reduced contact moment; V sigma = M H^T).
     SCATTER builds (serial) also set F (N, 2) N and tq (N,) N m, the net force and torque per disc, equal bit
-    for bit to integrate._assemble's (each disc's pairs are added in key order, starting from 0.0); else untouched.
+    for bit to integrate._assemble's (each disc's pairs are added in key order, starting from 0.0); a parallel build
+    uses them as scratch (each set's own sums, as in the step's pass), for integrate._assemble to set.
     update=False: springs are neither incremented nor written (static evaluation, no dashpots).
     Every output above is written (the step loop's pair pass writes some of them on a block's last step
     only). Returns -1, or the index of the first pair whose overlap exceeds overlap_frac * min(r_i, r_j).
@@ -112,19 +113,20 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
     """_pair_forces with its scratch given: part (n_blocks, N_PART), first_bad (n_blocks,) int64, n_blocks =
     ceil(N / DISC_BLOCK), scr from pair_scratch. store=False would leave out the per-pair outputs that nothing
     reads before a block's last step (_add_pairs says which); _pair_forces stores them all."""
-    if SCATTER:
-        _zero_forces(0, F.shape[0], F, tq)
+    n = s.shape[0]
     # set t runs a contiguous range of blocks (one set per thread, as in integrate._forces_kick_owned); a serial
     # build runs them all in order, with one
     sets = 1 if SCATTER else scr.shape[0]
     for t in prange(sets):
         c0, c1 = _set_blocks(t, sets, part.shape[0])
+        hi = min(n, c1 * DISC_BLOCK)
+        _zero_forces(c0 * DISC_BLOCK, hi, F, tq)
         for c in range(c0, c1):
             k0, k1 = _block_pairs(pi, npair, c)
             sums = _pair_range(
                 k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, tcp, delta, fn, inc, cdamp,
-                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, -1,
-                first_bad[:0])  # own_hi = -1: no scatter, and the list of needed pairs (pneed, empty here) is not read
+                kn, kt, mu, beta_n, beta_t, dt, overlap_frac, has_friction, update, track, F, tq, scr[t], store, hi,
+                first_bad[:0])  # store: the list of needed pairs (pneed, empty here) is not read
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
         _finalise_torques(0, s.shape[0], r, tq)
@@ -211,11 +213,11 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
                 pneed):
     """The contact law (module docstring) for pairs k0 <= k < k1; returns the range's sums
     (M00, M01, M10, M11, friction, viscous normal, viscous tangential) and its first bad pair or -1.
-    SCATTER: also adds each pair's force and n x f to F and tq of its two discs (i first, key order); a parallel
-    build does so with own_hi >= 0, for the discs below own_hi only (the discs of the calling thread:
-    integrate._forces_kick_owned), and not at all with own_hi = -1; it then stores the forces of the pairs listed
-    in pneed only (those that another disc's gather reads; all of them with store). pneed: int64, the pairs in
-    ascending order, then NO_PAIR to its end (integrate._owned_discs).
+    Also adds each pair's force and n x f to F and tq of its two discs (i first, key order); a parallel build
+    (not SCATTER) to the discs below own_hi only (the discs of the calling thread: integrate._forces_kick_owned, its
+    first disc i is always one), and then stores the forces of the pairs listed in pneed only (those that another
+    disc's gather reads; all of them with store). pneed: int64, the pairs in ascending order, then NO_PAIR to its
+    end (integrate._owned_discs).
 
     In chunks of PAIR_CHUNK pairs, three passes over a chunk, with scr (N_SCRATCH, chunk) between them:
     _gather_pairs loads each pair's disc data (indirect loads: scalar code), _contact_law applies the law to
@@ -234,7 +236,7 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     fx, fy, efr, evn, evt, tc, ov, fnr = scr[S_FX], scr[S_FY], scr[S_EFR], scr[S_EVN], scr[S_EVT], scr[S_TC], \
         scr[S_OV], scr[S_FN]
     chunk = scr.shape[1]  # PAIR_CHUNK from pair_scratch; the rows' own length, so no chunk can overrun them
-    listed = not SCATTER and not store and own_hi >= 0  # store the listed pairs' forces only
+    listed = not SCATTER and not store  # store the listed pairs' forces only
     q = np.searchsorted(pneed, k0) if listed else 0  # the first listed pair of the range
     for c0 in range(k0, k1, chunk):
         n = min(chunk, k1 - c0)
@@ -403,8 +405,10 @@ def _add_pairs(c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, 
                m11, e_fr, e_vn, e_vt, bad):
     """Pass 3 of _pair_range: pairs k = c0 + c, 0 <= c < n, in key order: the moment sums M_ab += f_a d_b,
     the energy sums and the first bad pair (a contact whose overlap delta exceeds overlap_frac * rmin) carried
-    through (returned, updated); SCATTER, or own_hi >= 0 in a parallel build: F, tq of both discs (of j only if
-    j < own_hi; PREFETCH: the second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, as _gather_pairs).
+    through (returned, updated); F, tq of both discs (in a parallel build of j only if j < own_hi; PREFETCH: the
+    second disc's lines PREFETCH_DISCS_AHEAD pairs ahead, as _gather_pairs). Every build scatters: a run-time
+    switch for it (a parallel build's one-off pair_forces once scattered nothing) measured the parallel build's
+    force pass 4 % slower (RESULTS.md run V).
     Per-pair outputs from the law's rows: fpair[k] = (fx, fy)[c] and tcp[k] = tc[c] (0 for open pairs), and
     for contacts delta[k] = ov[c], fn[k] = fnr[c] (an open pair's stay as they were). With store, all of them;
     without, none (a parallel build then stores what its force gather reads after this pass: _store_listed):
@@ -418,8 +422,7 @@ def _add_pairs(c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, 
     cap = np.uint64(pj.shape[0])
     base = np.uint64(c0)
     energy = ENERGY and track and update
-    scatter = SCATTER or own_hi >= 0
-    own_hiu = np.uint64(max(own_hi, 0))
+    own_hiu = np.uint64(own_hi)
     for cu in range(np.uint64(0), np.uint64(n)):
         c = np.uint64(cu)
         k = base + c
@@ -449,27 +452,26 @@ def _add_pairs(c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, 
                     e_vt += evt[c]
         if bad < 0 and (inc[k] != 0) & (ov[c] > overlap_frac * rmin[c]):  # &: no branch on inc
             bad = np.int64(k)
-        if scatter:
-            if PREFETCH:
-                kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
-                if kd < cap:
-                    jd = np.uint64(pj[kd])
-                    prefetch(F_, jd + jd)
-                    if FRICTION:
-                        prefetch(tq, jd)
-            # i before j, pairs in key order: the order of every disc's CSR row (integrate._gather_discs)
-            i = np.uint64(pi[k])
-            j = np.uint64(pj[k])
-            ix, jx = i + i, j + j
-            F_[ix] -= fxc
-            F_[ix + one] -= fyc
-            if FRICTION:
-                tcc = tc[c]
-                tq[i] += tcc
-            # a parallel build's thread writes only its own discs (j >= own_hi: another thread's, which gathers it)
-            if SCATTER or j < own_hiu:
-                F_[jx] += fxc
-                F_[jx + one] += fyc
+        if PREFETCH:
+            kd = k + np.uint64(PREFETCH_DISCS_AHEAD)
+            if kd < cap:
+                jd = np.uint64(pj[kd])
+                prefetch(F_, jd + jd)
                 if FRICTION:
-                    tq[j] += tcc
+                    prefetch(tq, jd)
+        # i before j, pairs in key order: the order of every disc's CSR row (integrate._gather_discs)
+        i = np.uint64(pi[k])
+        j = np.uint64(pj[k])
+        ix, jx = i + i, j + j
+        F_[ix] -= fxc
+        F_[ix + one] -= fyc
+        if FRICTION:
+            tcc = tc[c]
+            tq[i] += tcc
+        # a parallel build's thread writes only its own discs (j >= own_hi: another thread's, which gathers it)
+        if SCATTER or j < own_hiu:
+            F_[jx] += fxc
+            F_[jx + one] += fyc
+            if FRICTION:
+                tq[j] += tcc
     return m00, m01, m10, m11, e_fr, e_vn, e_vt, bad

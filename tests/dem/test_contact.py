@@ -266,7 +266,7 @@ def test_pair_forces_match_an_independent_numpy_law(parallel):
                         work["tcp"], work["delta"], work["fn"], work["inc"], work["cdamp"], law.kn, law.kt,
                         law.friction, law.normal_damping, law.tangential_damping, dt, np.inf, True, True, True,
                         F, tq, work["M"], work["energy"])
-    if parallel:  # a parallel build's pair_forces leaves F, tq to assemble
+    if parallel:  # a parallel build's pair_forces leaves F, tq (its scratch) to assemble
         k.assemble(nl.csr_start, nl.csr_ent, work["fpair"], work["tcp"], r, F, tq)
     assert bad == -1
     fscale = KN * np.abs(ov).max()
