@@ -13,7 +13,7 @@ from .balance import balances, equal_split
 from .contact import (DISC_BLOCK, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
-from .measure import contact_stats, stress as _stress
+from .measure import contact_stats, kinetic_energy, rotational_kinetic_energy, stress as _stress
 from .memory import pack
 from .neighbours import allocate, grow
 from .space import to_cartesian, to_reduced, wrap
@@ -88,12 +88,6 @@ _PACKED = ("s", "img", "v", "w", "r", "inv_m", "inv_I", "F", "tq", "fpair", "tcp
 # the Simulation's arrays (as _<name>) that a block's backup holds, besides the neighbour list
 _BACKUP = ("s", "img", "v", "w", "H", "Hdot", "M", "energy", "F", "tq", "fpair", "tcp", "delta", "fn", "inc", "cdamp")
 _PAIR_OUTPUTS = ("fpair", "tcp", "delta", "fn", "inc", "cdamp")  # (list capacity, ...) arrays
-
-
-def _speed2(v):
-    """|v|^2 (N,) of the rows of v (N, 2), with the bits of (v ** 2).sum(1): a + b either way. numpy's reduction over an
-    axis of length 2 took 0.98 ms at 64000 discs, this 0.14 ms (measure() runs once per block of steps)."""
-    return v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
 
 
 @contextmanager
@@ -580,8 +574,8 @@ class Simulation:
         p = 0.5 * (sig[0, 0] + sig[1, 1])
         rate = self._Hdot[1, 1] / self._H[1, 1]
         out = dict(step=self.step, time=self.time, cell=self._H.copy(), stress=sig,
-                   kinetic_energy=0.5 * float(np.sum(self._m * _speed2(self._v))),
-                   rotational_kinetic_energy=0.5 * float(np.sum(self._I * self._w ** 2)),
+                   kinetic_energy=kinetic_energy(self._v, self._m),
+                   rotational_kinetic_energy=rotational_kinetic_energy(self._w, self._I),
                    unbalanced_force_ratio=ratio, coordination=2.0 * nc / self.n_particles,
                    coordination_no_rattlers=znr, n_contacts=nc, mean_overlap=mov, max_overlap=xov,
                    void_ratio=(area - solid) / solid,

@@ -104,7 +104,7 @@ def test_kinetic_energies_of_given_velocities():
     sum in exact rationals; |v|^2 keeps the bits of numpy's (v ** 2).sum(1), special values included."""
     from fractions import Fraction
 
-    from pipeline.dem.simulation import _speed2
+    from pipeline.dem.measure import speed2
     R, delta = 1.5e-3, 2e-5
     pos, H, a = hex_lattice(8, 6, R, delta)
     rng = np.random.default_rng(3)
@@ -122,5 +122,5 @@ def test_kinetic_energies_of_given_velocities():
     assert m["rotational_kinetic_energy"] == pytest.approx(float(er), rel=1e-13)
     odd = np.array([[np.inf, 1.0], [np.nan, 0.0], [-0.0, -0.0], [5e-324, -3e-308], [1e200, 1e200], [-2.5, 3.0]])
     with np.errstate(over="ignore"):  # 1e200 ** 2 overflows to inf in both
-        np.testing.assert_array_equal(_speed2(odd).view(np.int64), (odd ** 2).sum(1).view(np.int64))
-    np.testing.assert_array_equal(_speed2(v).view(np.int64), (v ** 2).sum(1).view(np.int64))
+        np.testing.assert_array_equal(speed2(odd).view(np.int64), (odd ** 2).sum(1).view(np.int64))
+    np.testing.assert_array_equal(speed2(v).view(np.int64), (v ** 2).sum(1).view(np.int64))
