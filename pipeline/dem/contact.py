@@ -129,7 +129,7 @@ def _pair_forces_into(part, first_bad, scr, npair, pi, pj, pS, s, v, w, r, inv_m
                 first_bad[:0])  # store: the list of needed pairs (pneed, empty here) is not read
             first_bad[c] = _store_sums(sums, part, c)
     if SCATTER:
-        _finalise_torques(0, s.shape[0], r, tq)
+        _finalise_torques(0, n, r, tq)
     return _combine_blocks(part, first_bad, track, M, energy)
 
 
