@@ -10,10 +10,34 @@ stages:
     - pipeline/dem
     params:
     - configs/paper.yaml:
-      - scene
-      - contact
-      - integration
-      - packing
+      - scene.particles
+      - scene.d50
+      - scene.d_min_ratio
+      - scene.d_max_ratio
+      - scene.uniformity_coefficient
+      - scene.grading_weighting
+      - scene.density
+      - scene.thickness
+      - scene.seed
+      - contact.kn
+      - contact.kt_over_kn
+      - contact.normal_damping
+      - contact.tangential_damping
+      - integration.dt
+      - integration.max_dt_fraction
+      - integration.allow_unstable_dt
+      - integration.skin_ratio
+      - integration.track_energy
+      - packing.initial_solid_fraction
+      - packing.pressure
+      - packing.local_damping
+      - packing.servo_gain
+      - packing.max_strain_rate
+      - packing.stress_tolerance
+      - packing.unbalanced_tolerance
+      - packing.max_steps
+      - packing.check_every
+      - packing.morton_numbering_min_particles
     outs:
     - results/paper/packing.nc
     metrics:
@@ -29,10 +53,36 @@ stages:
     - results/paper/packing.nc
     params:
     - configs/paper.yaml:
-      - scene
-      - contact
-      - integration
-      - consolidation
+      - scene.particles
+      - scene.d50
+      - scene.d_min_ratio
+      - scene.d_max_ratio
+      - scene.uniformity_coefficient
+      - scene.grading_weighting
+      - scene.density
+      - scene.thickness
+      - scene.seed
+      - contact.kn
+      - contact.kt_over_kn
+      - contact.friction
+      - contact.normal_damping
+      - contact.tangential_damping
+      - contact.local_damping
+      - integration.dt
+      - integration.max_dt_fraction
+      - integration.allow_unstable_dt
+      - integration.skin_ratio
+      - integration.track_energy
+      - consolidation.confining_stress
+      - consolidation.compaction_friction
+      - consolidation.local_damping
+      - consolidation.servo_gain
+      - consolidation.max_strain_rate
+      - consolidation.stress_tolerance
+      - consolidation.unbalanced_tolerance
+      - consolidation.kinetic_tolerance
+      - consolidation.max_steps
+      - consolidation.check_every
     outs:
     - results/paper/consolidation.nc
     metrics:
@@ -48,11 +98,46 @@ stages:
     - results/paper/consolidation.nc
     params:
     - configs/paper.yaml:
-      - scene
-      - contact
-      - integration
-      - consolidation
-      - biaxial
+      - scene.particles
+      - scene.d50
+      - scene.d_min_ratio
+      - scene.d_max_ratio
+      - scene.uniformity_coefficient
+      - scene.grading_weighting
+      - scene.density
+      - scene.thickness
+      - scene.seed
+      - contact.kn
+      - contact.kt_over_kn
+      - contact.friction
+      - contact.normal_damping
+      - contact.tangential_damping
+      - contact.local_damping
+      - integration.dt
+      - integration.max_dt_fraction
+      - integration.allow_unstable_dt
+      - integration.skin_ratio
+      - integration.track_energy
+      - consolidation.confining_stress
+      - consolidation.compaction_friction
+      - consolidation.local_damping
+      - consolidation.servo_gain
+      - consolidation.max_strain_rate
+      - consolidation.stress_tolerance
+      - consolidation.unbalanced_tolerance
+      - consolidation.kinetic_tolerance
+      - consolidation.max_steps
+      - consolidation.check_every
+      - biaxial.inertial_number
+      - biaxial.final_axial_strain
+      - biaxial.servo_gain
+      - biaxial.max_strain_rate_factor
+      - biaxial.local_damping
+      - biaxial.record_every_strain
+      - biaxial.snapshot_every_strain
+      - biaxial.snapshot_increment
+      - biaxial.critical_state_fraction
+      - biaxial.energy_closure_tolerance
     outs:
     - results/paper/biaxial.nc
     metrics:
@@ -68,7 +153,7 @@ stages:
     - results/paper/biaxial.nc
     params:
     - configs/paper.yaml:
-      - voidcells
+      - voidcells.min_overlap
     outs:
     - results/paper/voidcells.nc
     metrics:
@@ -85,7 +170,12 @@ stages:
     - results/paper/voidcells.nc
     params:
     - configs/paper.yaml:
-      - slip
+      - slip.beta_deg
+      - slip.initial_loading_fraction
+      - slip.softening_fraction
+      - slip.strains
+      - slip.band_pixel
+      - slip.band_null_samples
     outs:
     - results/paper/slip.nc
     metrics:
@@ -102,7 +192,8 @@ stages:
     - results/paper/slip.nc
     params:
     - configs/paper.yaml:
-      - figures
+      - figures.dpi
+      - figures.formats
     outs:
     - results/paper/figures.nc
     - results/paper/figures:

@@ -14,7 +14,7 @@ contact:
   kn: 2.5e8                     # paper
   kt_over_kn: 0.25              # paper
   friction: 0.5                 # paper (phi = 26.57 deg)
-  normal_damping: 0.1           # open: a light contact dashpot removes elastic rattle, restitution 0.73
+  normal_damping: 0.1           # open: a light contact dashpot removes elastic rattle, restitution 0.74 (the clipped dashpot; 0.73 unclipped)
   tangential_damping: 0.0       # open: sliding friction dissipates in shear; no second dashpot needed
   local_damping: 0.0            # open: none while loading, so the biaxial response is not damped artificially
 integration:
@@ -55,6 +55,7 @@ biaxial:
   snapshot_every_strain: 0.005  # open: pairs every 0.5 % strain; the slip stages take the nearest pair
   snapshot_increment: 2.0e-4    # open: 0.02 % strain: small against the stages, large against round-off
   critical_state_fraction: 0.6  # open: critical state averaged over the last 40 % of the strain
+  energy_closure_tolerance: 0.01  # open: the accuracy goal; the paper run closes to 1.7e-4
 voidcells:
   min_overlap: 0.0
 slip:
@@ -63,6 +64,7 @@ slip:
   softening_fraction: 0.5       # open: (c) halfway from peak to critical state, after the peak
   strains: null
   band_pixel: 0.5              # open: two pixels per mean void cell resolve the bands
+  band_null_samples: 99         # open: p down to 0.01 against fields shuffled among the cells; ~0.2 s a pair
 figures:
   dpi: 150
   formats: [png, pdf]

@@ -2,7 +2,9 @@
 
 Exit codes: 0 success, 1 ``diff`` found differences (or ``dvc-yaml --check`` found it
 stale), 2 bad input (config, missing or damaged artefact, unknown stage), 3 a simulation
-stopped because it went unstable.
+stopped because it went unstable, 4 a stage could not finish with the config given (no
+equilibrium within its step budget, discs that cannot be placed: the message names the
+setting), 130 interrupted.
 """
 from __future__ import annotations
 
@@ -13,6 +15,17 @@ import sys
 from pathlib import Path
 
 DEFAULT_CONFIG = "configs/paper.yaml"
+
+
+def _tolerance(text: str) -> float:
+    """A diff tolerance: a finite number >= 0 (argparse reports the error and exits with 2)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (value >= 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} must be a finite number >= 0")
+    return value
 
 
 def _stage_names() -> list[str]:
@@ -50,8 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("diff", help="compare two artefacts; exit 1 if they differ beyond tolerance")
     sp.add_argument("a")
     sp.add_argument("b")
-    sp.add_argument("--rtol", type=float, default=0.0)
-    sp.add_argument("--atol", type=float, default=0.0)
+    sp.add_argument("--rtol", type=_tolerance, default=0.0, help="relative tolerance (>= 0)")
+    sp.add_argument("--atol", type=_tolerance, default=0.0, help="absolute tolerance (>= 0, in the variable's units)")
     sp = sub.add_parser("bless", help="regenerate the golden smoke artefacts under tests/golden/ (deliberately)")
     sp.add_argument("--config", default="configs/smoke.yaml")
     sp = sub.add_parser("dvc-yaml", help="write dvc.yaml from the stage declarations")
@@ -133,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     share_numba_cache()  # before any stage imports numba: `all` and `dvc repro` reuse the tests' builds
     from pipeline.artefacts import ArtefactError
     from pipeline.config import ConfigError
+    from pipeline.graph import StageError
     args = _parser().parse_args(argv)
     try:
         if args.command == "all":
@@ -174,6 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"interrupted: {exc or 'no checkpoint (the stage had not started stepping)'}; "
               "re-run the same command to resume", file=sys.stderr)
         return 130
+    except StageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 4
     except Exception as exc:
         from pipeline.dem import InstabilityError
         if isinstance(exc, InstabilityError):

@@ -71,7 +71,9 @@ class IntegrationConfig(Section):
 class PackingConfig(Section):
     """Frictionless compaction of a random gas into a dense, disordered, isotropic packing."""
 
-    initial_solid_fraction: float = Field(0.45, gt=0.05, lt=0.8, description="solid fraction of the random gas [1]")
+    initial_solid_fraction: float = Field(
+        0.45, gt=0.05, le=0.6, description="solid fraction of the random gas (placed without overlap: random "
+                                           "placement jams near 0.55) [1]")
     pressure: float = Field(2.5e5, gt=0, description="frictionless compaction stress [Pa]")
     local_damping: float = Field(0.7, ge=0, lt=1.0, description="Cundall damping while compacting [1]")
     servo_gain: float = Field(5e-2, gt=0, le=1.0, description="stress servo gain (see engine) [1]")
@@ -148,6 +150,8 @@ class SlipConfig(Section):
     strains: list[float] | None = Field(None, description="explicit eps22 for (a), (b), (c); overrides the rules [1]")
     band_pixel: float = Field(0.5, gt=0.05, le=2.0,
                               description="raster pixel of the band spectrum / mean void-cell size [1]")
+    band_null_samples: int = Field(99, ge=0, le=9999,
+                                   description="shuffled fields behind each band's significance p (0: no test) [1]")
 
     @field_validator("strains")
     @classmethod
@@ -171,7 +175,8 @@ class ExecutionConfig(Section):
 class PipelineConfig(Section):
     """The whole scene and every stage's settings."""
 
-    name: str = Field(..., pattern=r"^[A-Za-z0-9_.=-]+$", description="results folder name")
+    # not "." or "..": the name is a folder under results/
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.=-]*[A-Za-z0-9_=-][A-Za-z0-9_.=-]*$", description="results folder name")
     scene: SceneConfig = SceneConfig()
     contact: ContactConfig = ContactConfig()
     integration: IntegrationConfig = IntegrationConfig()
@@ -187,14 +192,24 @@ class PipelineConfig(Section):
     def _cross_checks(self) -> "PipelineConfig":
         from pipeline.grading import achievable_cu
         s = self.scene
+        if self.contact.kt_over_kn == 0 and (self.contact.friction > 0 or self.consolidation.compaction_friction > 0):
+            raise ValueError("contact.kt_over_kn = 0 leaves friction nothing to act through (no tangential "
+                             "spring): set kt_over_kn > 0, or contact.friction and "
+                             "consolidation.compaction_friction to 0")
         lo, hi = achievable_cu(s.d_min_ratio, s.d_max_ratio, s.grading_weighting)
         if not lo < s.uniformity_coefficient < hi:
             raise ValueError(
                 f"scene.uniformity_coefficient = {s.uniformity_coefficient} cannot be produced with sizes "
                 f"{s.d_min_ratio}..{s.d_max_ratio} d50 ({s.grading_weighting} weighting): "
                 f"choose {lo:.3f} < Cu < {hi:.3f}")
-        ratio = self.dt_ratio
+        try:
+            ratio = self.dt_ratio
+        except ArithmeticError:  # e.g. a d50 so small that the disc mass underflows
+            ratio = float("nan")
         i = self.integration
+        if not ratio >= 0:
+            raise ValueError(f"scene.d50 = {s.d50:g} m, scene.density = {s.density:g} kg/m^3 and contact.kn = "
+                             f"{self.contact.kn:g} N/m give no finite critical time step: use physical values")
         if ratio > i.max_dt_fraction and not i.allow_unstable_dt:
             raise ValueError(
                 f"integration.dt = {i.dt:.3g} s is {ratio:.2f} x the critical estimate "
@@ -296,8 +311,8 @@ def format_errors(exc: ValidationError, header: str,
             msg = f"unknown field ({unknown_hint})"
         elif err["type"] == "too_short":
             msg = "must not be empty"
-        elif "input" in err and err["type"] != "missing":
-            msg = f"{msg} (got {err['input']!r})"
+        elif "input" in err and err["type"] != "missing" and not isinstance(err["input"], dict):
+            msg = f"{msg} (got {err['input']!r})"  # not a whole section or config: the message names the fields
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
 

@@ -30,11 +30,16 @@ import xarray as xr
 from pipeline import __version__
 from pipeline.artefacts import (SCHEMA_VERSION, ArtefactError, atomic_write_bytes, atomic_write_json, read_artefact,
                                 sha256_file, write_artefact)
-from pipeline.checkpoint import Checkpointer, graceful_interrupt
+from pipeline.checkpoint import Checkpointer, Interrupted, graceful_interrupt, interrupt_requested
 from pipeline.config import PipelineConfig
 
 #: Repository root: every declared code path is relative to it.
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class StageError(RuntimeError):
+    """A stage could not do its work with the config it was given (no equilibrium within its step budget, discs
+    that cannot be placed): the message says which setting to change. The CLI prints it and exits with 4."""
 
 
 @dataclass
@@ -192,6 +197,13 @@ class Graph:
                 reasons.append(f"code {f} changed")
         if not reasons and sha256_file(path) != stamp.get("sha256"):
             reasons.append(f"artefact {path.name} was modified or truncated (hash mismatch)")
+        extra = self.extra_path(name)
+        for rel, h in sorted(stamp.get("files", {}).items()) if not reasons else ():
+            f = extra / rel
+            if not f.is_file():
+                reasons.append(f"file {self.stages[name].extra_folder}/{rel} is missing")
+            elif sha256_file(f) != h:
+                reasons.append(f"file {self.stages[name].extra_folder}/{rel} was modified")
         return ("stale", reasons) if reasons else ("fresh", [])
 
     # ---------------------------------------------------------------- running
@@ -241,6 +253,8 @@ class Graph:
         t0 = time.perf_counter()
         with graceful_interrupt():
             out = compute(self.config, inputs, **kwargs)
+            if interrupt_requested():  # a stage without checkpoints ran on: keep nothing of it, stop here
+                raise Interrupted(f"[{name}] Ctrl-C while it ran: its artefact was not written")
         wall = time.perf_counter() - t0
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
                                 config_json=json.dumps(parts["config"], sort_keys=True, separators=(",", ":")),
@@ -249,9 +263,15 @@ class Graph:
         extra = self.extra_path(name)
         for rel, data in sorted(out.files.items()):
             atomic_write_bytes(extra / rel, data)
+        if extra is not None and extra.is_dir():  # files of an earlier config (a format no longer asked for) go
+            for f in sorted(extra.rglob("*")):
+                if f.is_file() and f.relative_to(extra).as_posix() not in out.files:
+                    f.unlink()
+        files = {rel: hashlib.sha256(data).hexdigest() for rel, data in sorted(out.files.items())}
         metrics = {**out.metrics, "wall_time_s": round(wall, 3)}
         atomic_write_json(self.metrics_path(name), metrics)
-        atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest})
+        atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest,
+                                                  "files": files})
         if ckpt is not None:
             ckpt.clear()
         self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")

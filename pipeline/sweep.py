@@ -266,6 +266,7 @@ def load_sweep(path: str | Path) -> Sweep:
     fixed = [f"{k}={_yaml_value(v, k)}" for k, v in spec.fixed.items()]
     variants: list[Variant] = []
     seen: dict[str, int] = {}
+    seen_configs: dict[str, int] = {}
     for i, values in enumerate(combos):
         vname = variant_name(name, values)
         if vname in seen:
@@ -276,6 +277,12 @@ def load_sweep(path: str | Path) -> Sweep:
             cfg = load_config(base, overrides)
         except ConfigError as exc:
             raise ConfigError(f"{path}: variant {vname} is not a valid config:\n{exc}") from None
+        # the same config under another spelling (1e-6 and 1.0e-6): compared as validated, not as written
+        same = json.dumps({k: v for k, v in cfg.model_dump(mode="json").items() if k != "name"}, sort_keys=True)
+        if same in seen_configs:
+            raise ConfigError(f"{path}: variants {seen_configs[same]} and {i} give the same config ({vname}); "
+                              f"remove one")
+        seen_configs[same] = i
         variants.append(Variant(vname, values, overrides, cfg))
     if spec.figure.x is not None and spec.figure.x not in combos[0] and spec.figure.x not in spec.grid:
         raise ConfigError(f"{path}: figure.x {spec.figure.x!r} is not a varied key")
@@ -525,7 +532,7 @@ def summary_dataset(sweep: Sweep, outcomes: dict[str, dict[str, Any]]):
                      "1", "error message of a failed variant (empty if ok)"),
     }
     for k in keys:
-        vals = [v.values.get(k, _config_value(v.config, k)) for v in sweep.variants]
+        vals = [_config_value(v.config, k) for v in sweep.variants]  # as validated: YAML reads 1e8 as a string
         units, long_name = _field_doc(k)
         arr = np.array([json.dumps(x) if isinstance(x, (list, dict)) else x for x in vals])
         if arr.dtype.kind == "U":

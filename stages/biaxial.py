@@ -120,9 +120,23 @@ def _record(sim, done: int) -> dict:
     return {k: np.asarray(v) for k, v in sim.measure().items()} | {"done": np.asarray(done)}
 
 
+def overlapping(st: dict) -> np.ndarray:
+    """(K,) bool: the pairs of a Simulation.state() ``st`` whose discs overlap at its positions,
+    r_i + r_j > |b| with b = H (s_j - s_i + S), as the engine's contact test computes it. state() also
+    lists the springs of just-opened pairs; and a normal force of 0 does not mean apart: the dashpot's
+    force is clipped at 0 while overlapping discs separate quickly."""
+    s, S, H, r = st["reduced"], st["contact_shift"], st["cell"], st["radii"]
+    i, j = st["contact_i"], st["contact_j"]
+    d = (s[j] - s[i]) + S
+    bx = H[0, 0] * d[:, 0] + H[0, 1] * d[:, 1]
+    by = H[1, 0] * d[:, 0] + H[1, 1] * d[:, 1]
+    rr = r[i] + r[j]
+    return bx * bx + by * by < rr * rr
+
+
 def _snapshot(sim, done: int, first: bool) -> dict:
     st = sim.state()
-    touching = st["contact_normal_force"] > 0  # state() also lists springs of just-opened contacts
+    touching = overlapping(st)  # the void-cell graph's edges: contacts with overlap > 0 (void-cells.md)
     out = {"step": np.asarray(done), "role": np.asarray(0 if first else 1), "reduced": st["reduced"],
            "images": st["images"], "cell": np.array(sim.cell)}
     if first:

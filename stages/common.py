@@ -9,6 +9,7 @@ import xarray as xr
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
 from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.graph import StageError
 from pipeline.progress import Progress
 
 #: (units, long_name) of each entry of Simulation.state(); dims follow from the shape.
@@ -123,7 +124,7 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
 
     def done(m) -> bool:
         s = np.asarray(m["stress"])
-        elastic = m.get("elastic_normal", 0.0) + m.get("elastic_tangential", 0.0)
+        elastic = m["elastic_normal"] + m["elastic_tangential"]
         kinetic = m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0)
         return bool(max(abs(s[0, 0] - target), abs(s[1, 1] - target)) <= stress_tol * target
                     and m["unbalanced_force_ratio"] <= unbalanced_tol
@@ -143,6 +144,6 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
         if on_chunk is not None:
             on_chunk(steps)
     m = sim.measure()
-    raise RuntimeError(
+    raise StageError(
         f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
         f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise max_steps or the servo gain")

@@ -99,10 +99,13 @@ def figure5(cfg, b, vc, slip) -> dict[str, bytes]:
     face0 = vc.pair_face_offset.values
     pairs = [int(p) for p in slip.stage_pair.values]
     fields = {s: slip[f"phi_{s}"].values for s in ("left", "right")}
-    chosen = np.concatenate([fields[s][face0[p]: face0[p + 1]] for p in pairs for s in fields])
-    lim = float(np.quantile(np.abs(chosen), 0.98)) or 1.0
+    # one symmetric colour limit per row (stage): slip grows ~10 x from initial loading to the peak, so one
+    # limit for all would leave row (a) pale; each row's colour bar states its limit
+    lims = [float(np.quantile(np.abs(np.concatenate([fields[s][face0[p]: face0[p + 1]] for s in fields])), 0.98))
+            or 1.0 for p in pairs]
     cmap = plt.get_cmap("RdBu")  # red negative, blue positive, as in the paper
     for row, p in enumerate(pairs):
+        lim = lims[row]
         cells = load_pair_cells(vc, b, p)
         polys, idx = _tiled_polygons(cells)
         H = cells.cell
@@ -118,13 +121,16 @@ def figure5(cfg, b, vc, slip) -> dict[str, bytes]:
             ax.set_yticks([])
             ang = float(slip[f"band_angle_{sense}"].values[p])
             unc = float(slip[f"band_angle_uncertainty_{sense}"].values[p])
+            pv = float(slip[f"band_significance_p_{sense}"].values[p])
+            band = f"band {ang:.0f} +- {unc:.0f} deg" + ("" if np.isnan(pv) else f" (p {pv:.2g})")
             ax.set_title(f"({'abc'[row]}) {slip.stage.values[row]}, {sense} slip\n"
-                         f"eps22 = {100 * slip.stage_strain.values[row]:.2f} %, band {ang:.0f} +- {unc:.0f} deg",
-                         fontsize=8)
-    fig.colorbar(pc, ax=axes, orientation="horizontal", shrink=0.6, extend="both",
-                 label=r"slip $\Phi^{\beta\pm,i}$ (blue: with the mean gradient, red: against it)")
-    fig.suptitle("Fig. 5: left and right slip in the void cells")
-    return _save(fig, cfg, "fig5_slip_fields"), lim
+                         f"eps22 = {100 * slip.stage_strain.values[row]:.2f} %, {band}", fontsize=8)
+        fig.colorbar(pc, ax=axes[row, :], orientation="vertical", shrink=0.8, extend="both",
+                     label=f"slip, row ({'abc'[row]}): |limit| {lim:.3g}")
+    fig.suptitle("Fig. 5: left and right slip in the void cells\n"
+                 r"left: $\Phi^{\beta+}$, sinistral on the $+\beta$ planes; right: $\Phi^{\beta-}$, dextral on the "
+                 r"$-\beta$ planes (blue: with the mean gradient, red: against it)", fontsize=9)
+    return _save(fig, cfg, "fig5_slip_fields"), lims
 
 
 def figure_bands(cfg, slip) -> dict[str, bytes]:
@@ -152,7 +158,9 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         "stress_ratio": var(("record",), b.stress_ratio.values, "1", "sigma22/sigma11 (Fig. 3)"),
         "void_ratio": var(("record",), b.void_ratio.values, "1", "void ratio (Fig. 4)"),
         "stage_strain": var(("stage",), slip.stage_strain.values, "1", "eps22 of the Fig. 5 panels"),
-        "colour_limit": var((), lim, "1", "symmetric colour limit of Fig. 5 (98th percentile of |phi|)"),
+        "colour_limit": var(("stage",), lim, "1", "symmetric colour limit of each Fig. 5 row (98th percentile "
+                                                  "of |phi| of its two panels)"),
     })
     ds.attrs["files"] = ", ".join(sorted(files))
-    return StageOutput(ds, {"files": len(files), "fig5_colour_limit": lim}, files=files)
+    metrics = {"files": len(files), **{f"fig5_colour_limit_{'abc'[k]}": x for k, x in enumerate(lim)}}
+    return StageOutput(ds, metrics, files=files)

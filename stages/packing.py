@@ -19,7 +19,7 @@ from pipeline.config import PipelineConfig
 from pipeline.dem import Simulation
 from pipeline.dem.space import spatial_order
 from pipeline.grading import fit_grading, grading_summary
-from pipeline.graph import StageOutput
+from pipeline.graph import StageError, StageOutput
 from stages.common import compact, contact_law, dt_attrs, simulation_kwargs, state_dataset, void_ratio
 
 
@@ -53,7 +53,8 @@ def random_gas(radii: np.ndarray, side: float, rng: np.random.Generator, max_tri
                 grid.setdefault((gx, gy), []).append(int(i))
                 break
         else:
-            raise RuntimeError(f"could not place disc {i} without overlap: lower packing.initial_solid_fraction")
+            raise StageError(f"[packing] could not place disc {i} of {len(radii)} without overlap at the solid "
+                             f"fraction asked for: lower packing.initial_solid_fraction")
     return pos
 
 

@@ -9,9 +9,12 @@ stages are then picked from the stress-ratio curve:
     ``initial_loading_fraction`` of its peak value (R = sigma22/sigma11);
 (c) softening = the pair nearest the first strain after the peak where R has dropped
     ``softening_fraction`` of the way from the peak to the critical-state mean;
-unless ``slip.strains`` names the three strains.
+unless ``slip.strains`` names the three strains.  Each stage takes its pair among those after the
+previous stage's (:func:`choose_pairs`), and a run too short for a stage says so.
 """
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import xarray as xr
@@ -43,13 +46,38 @@ def stage_strains(cfg: PipelineConfig, biaxial: xr.Dataset) -> list[float]:
     return [eps_a, float(eps[i_peak]), eps_c]
 
 
+def choose_pairs(pair_eps, targets) -> tuple[list[int], list[str]]:
+    """The pair of each stage (a), (b), (c): the one nearest its target strain among the pairs after the
+    previous stage's, so the three come in loading order and differ; and what is wrong with the choice (a
+    stage with no later pair left takes the previous stage's, a run too short for it; a pair farther from
+    its target than the pairs' spacing). pair_eps (P,) ascending; targets (3,)."""
+    pair_eps = np.asarray(pair_eps, float)
+    spacing = float(np.max(np.diff(pair_eps))) if pair_eps.size > 1 else np.inf
+    chosen, problems = [], []
+    for s, t in enumerate(targets):
+        later = np.arange(pair_eps.size) if not chosen else np.arange(chosen[-1] + 1, pair_eps.size)
+        if later.size == 0:
+            chosen.append(chosen[-1])
+            problems.append(f"stage ({'abc'[s]}) {STAGE_LABELS[s]}: no snapshot pair after eps22 = "
+                            f"{pair_eps[chosen[-1]]:.4g} for its target {t:.4g}, so it shows the same pair as "
+                            f"({'abc'[s - 1]}); raise biaxial.final_axial_strain")
+            continue
+        p = int(later[np.argmin(np.abs(pair_eps[later] - t))])
+        chosen.append(p)
+        if abs(pair_eps[p] - t) > spacing:
+            problems.append(f"stage ({'abc'[s]}) {STAGE_LABELS[s]}: the pair at eps22 = {pair_eps[p]:.4g} is "
+                            f"{abs(pair_eps[p] - t):.3g} from its target {t:.4g}, more than the pairs' spacing "
+                            f"{spacing:.3g}")
+    return chosen, problems
+
+
 def reference_angles(biaxial: xr.Dataset, window: float = 0.01) -> dict:
     """Mohr-Coulomb and Roscoe band angles from the x axis (deg), from the macroscopic curves.
 
     phi_peak: sin(phi) = (R - 1)/(R + 1) at the peak stress ratio R = sigma22/sigma11.
     psi: sin(psi) = -d eps_v / (d eps22 - d eps11) = D / (2 + D), D = -d eps_v / d eps22 the
     dilatancy rate, fitted by least squares over ``window`` of axial strain centred on the peak.
-    The band normal lies at 45 - angle/2 from the major (vertical) axis, so from x:
+    The band itself (not its normal) lies at 45 - angle/2 from the major (vertical) axis, so from x:
     theta_MC = 45 + phi/2, theta_Roscoe = 45 + psi/2.
     """
     eps, r, ev = biaxial.axial_strain.values, biaxial.stress_ratio.values, biaxial.volumetric_strain.values
@@ -89,8 +117,10 @@ def pair_slip(cfg: PipelineConfig, voidcells: xr.Dataset, biaxial: xr.Dataset, p
     out = {"cells": cells, "lbar": lbar, "sum_rule_residual": float(resid)}
     for sense, mode in MODES.items():
         st = slip_statistics(phi[mode], cells.area)
-        angle, unc = band_orientation(cells, phi[mode], h1, pixel=cfg.slip.band_pixel)
-        out[sense] = {"phi": phi[mode], "stats": st, "angle": float(angle), "angle_unc": float(unc)}
+        angle, unc, d = band_orientation(cells, phi[mode], h1, pixel=cfg.slip.band_pixel,
+                                         null_samples=cfg.slip.band_null_samples, return_details=True)
+        out[sense] = {"phi": phi[mode], "stats": st, "angle": float(angle), "angle_unc": float(unc),
+                      "angle_p": float(d.get("p", np.nan)), "contrast": float(d["contrast"])}
     return out
 
 
@@ -99,14 +129,16 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     pair_eps = vc.pair_axial_strain.values
     results = [pair_slip(cfg, vc, b, p) for p in range(vc.sizes["pair"])]
     targets = stage_strains(cfg, b)
-    chosen = [int(np.argmin(np.abs(pair_eps - t))) for t in targets]
+    chosen, problems = choose_pairs(pair_eps, targets)
+    for line in problems:
+        print(f"  [slip] WARNING: {line}", file=sys.stderr, flush=True)
 
     v: dict[str, xr.Variable] = {
         "pair_axial_strain": var(("pair",), pair_eps, "1", "eps22 of the pair's first snapshot"),
         "sum_rule_residual": var(("pair",), [r["sum_rule_residual"] for r in results], "1",
                                  "max |sum_f A_f Lbar_f - det H Lbar_cell| / (det H max |Lbar_cell|)"),
         "stage_target_strain": var(("stage",), targets, "1", "eps22 the rule asks for"),
-        "stage_pair": var(("stage",), chosen, "1", "pair nearest the target"),
+        "stage_pair": var(("stage",), chosen, "1", "pair nearest the target after the previous stage's"),
         "stage_strain": var(("stage",), pair_eps[chosen], "1", "eps22 of the chosen pair"),
         "face_lbar": var(("face", "row", "col"), np.concatenate([r["lbar"] for r in results]), "1",
                          "void-cell displacement gradient increment over the pair"),
@@ -117,7 +149,13 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         v[f"band_angle_{sense}"] = var(("pair",), [r[sense]["angle"] for r in results], "degree",
                                        f"orientation of the dominant band of {sense} slip, from the x axis")
         v[f"band_angle_uncertainty_{sense}"] = var(("pair",), [r[sense]["angle_unc"] for r in results], "degree",
-                                                   "angular width of the spectral peak")
+                                                   "standard error of the band angle (+) the wave-vector "
+                                                   "lattice's resolution")
+        v[f"band_contrast_{sense}"] = var(("pair",), [r[sense]["contrast"] for r in results], "1",
+                                          "angular spectrum's maximum over its mean")
+        v[f"band_significance_p_{sense}"] = var(("pair",), [r[sense]["angle_p"] for r in results], "1",
+                                                "p of the contrast against fields shuffled among the cells "
+                                                "(nan: slip.band_null_samples = 0)")
         for key, units in (("mean", "1"), ("negative_area_fraction", "1"), ("top_share", "1")):
             v[f"{key}_{sense}"] = var(("pair",), [r[sense]["stats"][key] for r in results], units,
                                       f"{key.replace('_', ' ')} of {sense} slip (area-weighted)")
@@ -125,8 +163,9 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds.attrs.update({"title": "slip fields in the void cells", "beta_deg": cfg.slip.beta_deg,
                      "normalisation": "|Dbar| = Frobenius norm of sym(dH H1^-1) over the same increment",
                      "left_mode": LEFT, "right_mode": RIGHT,
-                     "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair"})
-    metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max()), **reference_angles(b)}
+                     "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair after the previous stage's"})
+    metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max()), **reference_angles(b),
+               "stage_pairs_distinct": len(set(chosen)) == len(chosen), "stage_pair_warnings": len(problems)}
     for s_i, label in enumerate(("a_initial_loading", "b_peak", "c_softening")):
         p = chosen[s_i]
         metrics[f"{label}_strain"] = float(pair_eps[p])
@@ -135,6 +174,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
             r = results[p][sense]
             metrics[f"{label}_{sense}_band_angle_deg"] = r["angle"]
             metrics[f"{label}_{sense}_band_angle_unc_deg"] = r["angle_unc"]
+            metrics[f"{label}_{sense}_band_p"] = r["angle_p"]
             metrics[f"{label}_{sense}_mean"] = r["stats"]["mean"]
             metrics[f"{label}_{sense}_negative_area_fraction"] = r["stats"]["negative_area_fraction"]
             metrics[f"{label}_{sense}_top10_share"] = r["stats"]["top_share"]

@@ -23,8 +23,12 @@ INVARIANTS = {
     "crossings_resolved": ("1", "crossing branch pairs resolved by dropping a contact"),
     "n_rattlers": ("1", "discs without contacts"),
     "n_pendants": ("1", "discs pruned as pendants"),
+    "n_outside_largest_component": ("1", "discs pruned outside the largest connected component"),
+    "n_open_faces": ("1", "faces whose image shifts do not close (0: the graph spans the torus)"),
     "mean_coordination": ("1", "mean coordination <n> of the pruned graph"),
     "mean_valence": ("1", "mean valence <l> (distinct discs per cell)"),
+    "n_cut_vertex_faces": ("1", "cells that meet a disc twice (valence < vertex count)"),
+    "coordination_valence_residual": ("1", "1/<n> + 1/<l> - 1/2 with the valence l: 0 without cut-vertex cells"),
     "closure_max": ("m", "largest |sum of branch vectors| around a cell"),
     "min_area": ("m2", "smallest cell area"),
 }
@@ -93,8 +97,10 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         "crossings_resolved_total": int(np.sum(inv["crossings_resolved"])),
         "mean_coordination": float(np.mean(inv["mean_coordination"])),
         "mean_valence": float(np.mean(inv["mean_valence"])),
-        "coordination_valence_identity_max": float(np.max(np.abs(
-            1 / inv["mean_coordination"] + 1 / (2 * inv["n_edges"] / inv["n_faces"]) - 0.5))),
+        "cut_vertex_faces_total": int(np.sum(inv["n_cut_vertex_faces"])),
+        # over the pairs without cut-vertex cells only: there the identity is exact (faces.py)
+        "coordination_valence_identity_max": float(np.max(np.abs(inv["coordination_valence_residual"]),
+                                                          where=inv["n_cut_vertex_faces"] == 0, initial=0.0)),
     }
     return StageOutput(ds, metrics)
 

@@ -50,6 +50,10 @@ CONFIG_CASES = [
     ("final strain >= 1", "biaxial.final_axial_strain=1.0", "biaxial.final_axial_strain"),
     ("unstable dt", "integration.dt=1e-5", "allow_unstable_dt"),
     ("bad override syntax", "scene.seed", "expected section.field=value"),
+    ("name outside results/", "name=..", "name: String should match pattern"),
+    ("friction without a tangential spring", "contact.kt_over_kn=0", "contact.kt_over_kn = 0 leaves friction"),
+    ("no critical time step", "scene.d50=1e-300", "give no finite critical time step"),
+    ("gas denser than placement reaches", "packing.initial_solid_fraction=0.79", "packing.initial_solid_fraction"),
 ]
 
 
@@ -73,6 +77,16 @@ class TestConfigErrors:
         assert r.returncode == 2 and needle in r.stderr
         assert snapshot(results) == before
 
+    def test_a_cross_field_error_names_the_fields_not_the_whole_config(self, results):
+        r = cli("all", "--config", "configs/smoke.yaml", "--set", "integration.dt=1e-5", "--results", str(results))
+        assert r.returncode == 2 and "integration.dt = 1e-05 s is" in r.stderr
+        assert "(got {" not in r.stderr and len(r.stderr) < 600, r.stderr
+
+    def test_negative_diff_tolerance(self, results):
+        p = results / "smoke" / "packing.nc"
+        r = cli("diff", str(p), str(p), "--rtol", "-1")
+        assert r.returncode == 2 and "--rtol: -1 must be a finite number >= 0" in r.stderr
+
     def test_missing_config_file(self, results):
         r = cli("all", "--config", "configs/nope.yaml", "--results", str(results))
         assert r.returncode == 2 and "config file not found:" in r.stderr and "configs/nope.yaml" in r.stderr
@@ -80,6 +94,37 @@ class TestConfigErrors:
     def test_misspelt_stage_name(self, results):
         r = cli("run", "biaxal", "--config", "configs/smoke.yaml", "--results", str(results))
         assert r.returncode == 2 and "invalid choice: 'biaxal'" in r.stderr
+
+
+class TestStageErrors:
+    def test_no_equilibrium_in_the_budget_exits_4_and_writes_nothing(self, results):
+        before = snapshot(results)
+        r = cli("run", "packing", "--config", "configs/smoke.yaml", "--set", "packing.max_steps=100",
+                "--set", "packing.check_every=50", "--results", str(results))
+        assert r.returncode == 4, r.stderr
+        assert "error: [packing] no equilibrium after 100 steps" in r.stderr and "raise max_steps" in r.stderr
+        assert "Traceback" not in r.stderr
+        assert snapshot(results) == before
+
+    def test_ctrl_c_in_a_stage_without_checkpoints_stops_the_run_and_writes_nothing(self, results):
+        import os
+        import signal
+        before = snapshot(results)
+        args = ["all", "--config", "configs/smoke.yaml", "--set", "scene.particles=3000", "--results", str(results)]
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=REPO, env={**os.environ},
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen = []
+        for line in proc.stderr:  # the packing stage has begun compacting
+            seen.append(line)
+            if "[packing]" in line and "steps" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=600)
+        err = "".join(seen) + rest
+        assert proc.returncode == 130, err
+        assert "[packing] Ctrl-C while it ran: its artefact was not written" in err
+        assert "[consolidation]" not in err
+        assert snapshot(results) == before
 
 
 class TestArtefactErrors:
@@ -94,7 +139,8 @@ class TestArtefactErrors:
 
     def test_hand_edited_artefact_read_directly_exits_2(self, results):
         p = results / "smoke" / "voidcells.nc"
-        p.write_bytes(p.read_bytes()[:-64] + b"\0" * 64)
+        data = p.read_bytes()
+        p.write_bytes(data[:-64] + bytes(b ^ 0xFF for b in data[-64:]))  # every byte changed (the tail may be 0s)
         r = cli("diff", str(p), str(p))
         assert r.returncode in (0, 2)  # HDF5 may still read a damaged tail
         r = cli("status", "--config", "configs/smoke.yaml", "--results", str(results))

@@ -32,6 +32,9 @@ class ContactLaw:
     local_damping: float = 0.0
 
     def __post_init__(self):
+        for name in ("kn", "kt", "friction", "normal_damping", "tangential_damping", "local_damping"):
+            if not np.isfinite(getattr(self, name)):  # NaN passes every comparison below
+                raise ValueError(f"ContactLaw.{name} must be a finite number (got {getattr(self, name)!r})")
         if self.kn <= 0 or self.kt < 0 or self.friction < 0:
             raise ValueError("need kn > 0, kt >= 0, friction >= 0")
         if self.friction > 0 and self.kt <= 0:
@@ -62,6 +65,14 @@ class CellControl:
     def __post_init__(self):
         if len(self.mode) != 2 or any(m not in ("strain", "stress") for m in self.mode):
             raise ValueError("mode must be a pair of 'strain' / 'stress'")
+        for name in ("strain_rate", "target_stress"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (2,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"CellControl.{name} must be two finite numbers (got {getattr(self, name)!r})")
+        if not (np.isfinite(self.servo_gain) and self.servo_gain > 0):
+            raise ValueError(f"CellControl.servo_gain must be positive and finite (got {self.servo_gain!r})")
+        if not self.max_strain_rate > 0:  # +inf: no cap
+            raise ValueError(f"CellControl.max_strain_rate must be positive, in 1/s (got {self.max_strain_rate!r})")
 
     def signature(self):
         """Float array identifying the control (used to keep the strain reference cell across runs)."""
@@ -140,8 +151,12 @@ class Simulation:
                skin, track_energy):
         n = s.shape[0]
         self._r = np.ascontiguousarray(radii, dtype=np.float64).reshape(n)
-        if np.any(self._r <= 0):
-            raise ValueError("radii must be positive")
+        if not np.all(np.isfinite(self._r) & (self._r > 0)):
+            p = int(np.flatnonzero(~(np.isfinite(self._r) & (self._r > 0)))[0])
+            raise ValueError(f"radii must be positive and finite, in m (disc {p}: {float(self._r[p])})")
+        for name, value in (("density", density), ("thickness", thickness)):
+            if not (np.isfinite(float(value)) and float(value) > 0):
+                raise ValueError(f"{name} must be positive and finite (got {value!r}; kg/m^3 and m)")
         self.density = float(density)
         self.thickness = float(thickness)
         self.dt = float(dt)
@@ -203,12 +218,21 @@ class Simulation:
         """What makes the forces of the initial configuration non-finite (for the error message)."""
         nl = self._nl
         k = nl.n_pairs
+        for what, a in (("positions", self._s), ("velocities", self._v), ("spins", self._w),
+                        ("contact springs", nl.spring[:k])):
+            rows = ~np.isfinite(a).reshape(len(a), -1).all(1)
+            if rows.any():
+                return f"the initial {what} are not all finite (the first at row {int(np.flatnonzero(rows)[0])})"
         bad = np.flatnonzero((self._inc[:k] > 0) & ~np.all(np.isfinite(self._fpair[:k]), axis=1))
         if bad.size:
             i, j = int(nl.i[bad[0]]), int(nl.j[bad[0]])
-            dist = self._r[i] + self._r[j] - self._delta[bad[0]]
-            return (f"discs {i} and {j} sit on the same spot (centre distance {dist:.3g} m): the contact normal "
-                    f"is undefined; move or remove one of them")
+            b = self._H @ (self._s[j] - self._s[i] + nl.S[bad[0]])
+            dist = float(np.hypot(b[0], b[1]))
+            if dist <= 1e-12 * (self._r[i] + self._r[j]):
+                return (f"discs {i} and {j} sit on the same spot (centre distance {dist:.3g} m): the contact "
+                        f"normal is undefined; move or remove one of them")
+            return (f"the force between discs {i} and {j} (centre distance {dist:.3g} m) is not finite: check the "
+                    f"contact law's values")
         return "the initial forces are not finite: check positions, radii, velocities and contact springs for NaN/inf"
 
     @staticmethod
@@ -320,7 +344,11 @@ class Simulation:
 
     def set_law(self, law):
         """Switch the contact law. Switching friction off drops the tangential springs (their elastic
-        energy is booked as friction dissipation so that the energy balance still closes)."""
+        energy is booked as friction dissipation so that the energy balance still closes). A new kn or kt
+        changes the elastic energy of every contact at once, which is no work of the boundary: the contact
+        moment (the stress) is recomputed for the new law and the engine's energy check starts afresh from
+        the switch (cumulative counters carry on; the stored energy jumps)."""
+        stiffness = (law.kn, law.kt) != (self._law.kn, self._law.kt)
         if law.friction == 0.0 and self._law.friction > 0.0:
             nl = self._nl
             k = nl.n_pairs
@@ -332,6 +360,9 @@ class Simulation:
         self._law_arr = law.as_array()
         nl = self._nl
         self.kernels().pair_damping(nl.meta[0], nl.i, nl.j, self._inv_m, law.kn, law.normal_damping, self._cdamp)
+        if stiffness:
+            self._M = self._static_forces()
+            self._residual_ref = None
 
     @property
     def reference_cell(self):
@@ -561,8 +592,8 @@ class Simulation:
         Z = 2 Nc / N, coordination_no_rattlers, unbalanced_force_ratio, kinetic_energy (fluctuation),
         rotational_kinetic_energy, mean_overlap, max_overlap (m), n_contacts, void_ratio
         ((A_cell - A_solid)/A_solid, overlaps not subtracted), inertial_number (|Hdot_yy / H_yy| d50
-        sqrt(rho / p), p = (s11 + s22)/2), step, time, cell, and with track_energy the cumulative energy
-        counters (J) and the current elastic energies elastic_normal, elastic_tangential."""
+        sqrt(rho / p), p = (s11 + s22)/2), step, time, cell, the current elastic energies elastic_normal,
+        elastic_tangential (J), and with track_energy the cumulative energy counters (J)."""
         nl = self._nl
         la = self._law_arr
         nc, mov, xov, en, et, ratio, znr = contact_stats(nl.meta[0], nl.i, nl.j, self._inc, self._delta,
@@ -580,9 +611,9 @@ class Simulation:
                    coordination_no_rattlers=znr, n_contacts=nc, mean_overlap=mov, max_overlap=xov,
                    void_ratio=(area - solid) / solid,
                    inertial_number=(abs(rate) * self.d50 * np.sqrt(self.density / p)) if p > 0 else float("nan"))
+        out["elastic_normal"] = en  # stored energy, with or without the counters (equilibrium tests read it)
+        out["elastic_tangential"] = et
         if self.track_energy:
-            out["elastic_normal"] = en
-            out["elastic_tangential"] = et
             for k, idx in _ENERGY_KEYS.items():
                 out[k] = float(self._energy[idx])
         return out

@@ -15,9 +15,11 @@ Conventions
   just before p in q's CCW order; faces are walked CCW (area > 0) and unwrapped by
   accumulating image shifts from their first vertex.  ``extract_void_cells`` checks
   (``strict=True``) closure, positive area, V - E + F = 0 and sum A = det H.
-  ``mean_valence`` is the mean number of distinct particles per cell;
-  ``mean_face_size`` = 2E/F enters the identity 1/<n> + 1/<l> = 1/2
-  (``coordination_valence_residual``).
+  ``mean_valence`` is the mean number of distinct particles per cell, and
+  ``coordination_valence_residual`` = 1/<n> + 1/<l> - 1/2 with l the valence: 0 to
+  round-off unless some cells meet a disc twice (``n_cut_vertex_faces``: valence < the
+  cell's vertex count), then positive. (With l = ``mean_face_size`` = 2E/F the identity is
+  V - E + F = 0 again.)
 * Gradient (``gradient``): Lbar_f = (1/A) sum_k 1/2 (V_k + V_{k+1}) (x) J(X_{k+1} - X_k),
   J(a) = (a_2, -a_1), V_k = du_k + dH S_k: a displacement-gradient *increment*
   (Lbar[i, j] = d du_i / d x_j); divide by time or strain outside, consistently with

@@ -18,10 +18,20 @@ Method (fixed here, stated in the artefacts):
    locates the peak.  Within +/- ``window_deg`` of it the modes' powers minus the median
    mode power (a white background estimate, clipped at 0) weight a doubled-angle
    circular mean: that is the angle.
-5. Uncertainty: the weighted circular standard deviation of the modes about that angle
-   (the angular width of the spectral peak), added in quadrature to half the angular
-   spacing of the wave-vector lattice at the peak's mean wave number (the resolution
-   limit of a finite periodic cell).
+5. Uncertainty: the standard error of that angle, added in quadrature to half the angular
+   spacing of the wave-vector lattice at the peak's mean wave number (the resolution limit
+   of a finite periodic cell).  The standard error treats the field as one realisation of
+   a random field: each mode's power scatters about its mean like an exponential variable
+   (standard deviation = mean), independently but for the pair m, -m of a real field, so
+   to first order var(angle) = 2 sum_i w_i^2 (theta_i - angle)^2 / (sum_i w_i)^2 over the
+   weights of step 4 (tests/voidcells/test_bands.py checks it against the scatter of
+   the angle over realisations).  The angular width of the peak is not an uncertainty: it
+   is about window/sqrt(3) for any field, noise included.
+6. Significance (``null_samples`` > 0): the peak's contrast, the smoothed angular spectrum's
+   maximum over its mean, against the same statistic of ``null_samples`` fields with the
+   values shuffled among the cells (no spatial structure left; fixed seed, so
+   deterministic): p = (1 + number of shuffles with a contrast at least as high) /
+   (null_samples + 1).  A band is there only where p is small.
 """
 from __future__ import annotations
 
@@ -42,6 +52,11 @@ def rasterize(centroid, values, cell, shape):
 
     Pixel ``[a, b]`` is at fractional coordinates ((a + 1/2)/n1, (b + 1/2)/n2).
     """
+    return np.asarray(values, float)[_raster_index(centroid, cell, shape)]
+
+
+def _raster_index(centroid, cell, shape):
+    """(n1, n2) int: the cell whose centroid is nearest each pixel of rasterize's grid."""
     H = np.asarray(cell, float)
     c = np.asarray(centroid, float)
     F = len(c)
@@ -55,19 +70,21 @@ def rasterize(centroid, values, cell, shape):
     S1, S2 = np.meshgrid(s1, s2, indexing="ij")
     grid = np.column_stack([S1.ravel(), S2.ravel()]) @ H.T
     _, idx = cKDTree(pts).query(grid)
-    return np.asarray(values, float)[idx % F].reshape(n1, n2)
+    return (idx % F).reshape(n1, n2)
 
 
 def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=None,
                      lambda_max=None, smooth_deg: float = 4.0, window_deg: float = 20.0,
-                     angle_range=None, return_details: bool = False):
+                     angle_range=None, null_samples: int = 0, return_details: bool = False):
     """Orientation (deg, in (-90, 90]) of the dominant band structure of ``phi``.
 
     ``cells`` is a VoidCells (or anything with ``centroid`` and ``area``); ``phi`` (F,).
     ``angle_range=(lo, hi)`` restricts the peak search to band angles in [lo, hi]
-    (e.g. (0, 90) for the "/" family).  Returns ``(angle, uncertainty)`` and, with
-    ``return_details``, a third item: a dict with the raster, the angular spectrum and
-    the peak wavelength.  See the module docstring for the method.
+    (e.g. (0, 90) for the "/" family).  Returns ``(angle, uncertainty)`` (the standard
+    error and the lattice resolution in quadrature, deg) and, with ``return_details``, a
+    third item: a dict with the raster, the angular spectrum, the peak wavelength, its
+    width, the standard error, the resolution, the contrast and (with ``null_samples``)
+    the significance ``p``.  See the module docstring for the method.
     """
     H = np.asarray(cells.cell if cell is None else cell, float)
     cen = np.asarray(cells.centroid, float)
@@ -83,8 +100,8 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     lmin = 3.0 * h if lambda_min is None else float(lambda_min)
     lmax = np.inf if lambda_max is None else float(lambda_max)
     n = [max(16, 2 * int(np.ceil(np.linalg.norm(H[:, i]) / (pixel * h) / 2))) for i in (0, 1)]
-    img = rasterize(cen, p, H, n)
-    img = img - (area * p).sum() / area.sum()
+    idx = _raster_index(cen, H, n)
+    img = p[idx] - (area * p).sum() / area.sum()
     P = np.abs(np.fft.fft2(img)) ** 2
     m1 = np.fft.fftfreq(n[0]) * n[0]
     m2 = np.fft.fftfreq(n[1]) * n[1]
@@ -105,17 +122,23 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
         raise ValueError("the field has no power in the selected wavelength range")
     # angular spectrum, 1 deg bins over (-90, 90]
     centers = np.arange(-89.5, 90.0, 1.0)
-    hist = np.bincount(np.clip(np.floor(th + 90.0).astype(int), 0, 179), weights=w,
-                       minlength=180)[:180]
+    bins = np.clip(np.floor(th + 90.0).astype(int), 0, 179)
     d = np.arange(-90, 90)
     ker = np.exp(-0.5 * (d / smooth_deg) ** 2)
-    ker = np.roll(ker / ker.sum(), -90)
-    smooth = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(ker)))
-    search = smooth.copy()
+    ker_hat = np.fft.fft(np.roll(ker / ker.sum(), -90))
+    searched = np.ones(180, bool)
     if angle_range is not None:
         lo, hi = angle_range
-        search[(centers < lo) | (centers > hi)] = -np.inf
-    peak = centers[int(np.argmax(search))]
+        searched = (centers >= lo) & (centers <= hi)
+
+    def spectrum(weights):
+        """(smoothed angular spectrum (180,), its contrast: maximum where searched over the mean)."""
+        hist = np.bincount(bins, weights=weights, minlength=180)[:180]
+        sm = np.real(np.fft.ifft(np.fft.fft(hist) * ker_hat))
+        return sm, float(np.max(sm[searched]) / np.mean(sm))
+
+    smooth, contrast = spectrum(w)
+    peak = centers[int(np.argmax(np.where(searched, smooth, -np.inf)))]
     dev = _wrap180(th - peak)
     inwin = np.abs(dev) <= window_deg
     bg = np.median(w)
@@ -127,18 +150,41 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     ang = float(_wrap180(ang))
     dd = _wrap180(th - ang)
     width = float(np.sqrt((ww * dd ** 2).sum() / ww.sum()))
+    se = float(np.sqrt(2.0 * (ww ** 2 * dd ** 2).sum()) / ww.sum())  # m and -m: one independent power
     kmean = float((ww * kw).sum() / ww.sum())
     dk = 2 * np.pi / np.sqrt(detH)
     res = float(np.rad2deg(dk / kmean)) / 2.0
-    unc = float(np.hypot(width, res))
+    unc = float(np.hypot(se, res))
     if return_details:
-        return ang, unc, {
+        details = {
             "raster": img,
             "angles_deg": centers,
             "angular_spectrum": smooth,
             "peak_wavelength": 2 * np.pi / kmean,
             "peak_width_deg": width,
+            "standard_error_deg": se,
             "resolution_deg": res,
+            "contrast": contrast,
             "grid_shape": tuple(n),
         }
+        if null_samples > 0:
+            details["p"] = _shuffle_p(p, area, idx, sel, spectrum, contrast, int(null_samples))
+        return ang, unc, details
     return ang, unc
+
+
+#: the seed of the shuffles of the significance test (fixed: the same field gets the same p)
+NULL_SEED = 20240611
+
+
+def _shuffle_p(p, area, idx, sel, spectrum, contrast, samples):
+    """p of the contrast against ``samples`` fields with the values p shuffled among the cells (module
+    docstring, step 6)."""
+    rng = np.random.default_rng(NULL_SEED)
+    higher = 0
+    for _ in range(samples):
+        q = rng.permutation(p)
+        img = q[idx] - (area * q).sum() / area.sum()
+        _, c = spectrum((np.abs(np.fft.fft2(img)) ** 2)[sel])
+        higher += c >= contrast
+    return (1 + higher) / (samples + 1)

@@ -217,7 +217,11 @@ def extract_void_cells(positions, radii, cell, contact_i, contact_j, contact_shi
         "mean_coordination": mean_n,
         "mean_valence": float(valence.mean()) if F else float("nan"),
         "mean_face_size": mean_l,
-        "coordination_valence_residual": 1.0 / mean_n + 1.0 / mean_l - 0.5 if (V and F) else float("nan"),
+        # 1/<n> + 1/<l> = 1/2 with l the valence: 0 (to round-off) unless a face meets a disc twice (a cut
+        # vertex: valence < face size), then > 0. With l = 2E/F it would be V - E + F = 0 restated
+        "coordination_valence_residual": (1.0 / mean_n + 1.0 / float(valence.mean()) - 0.5) if (V and F)
+        else float("nan"),
+        "n_cut_vertex_faces": int(np.count_nonzero(np.diff(offsets) > valence)) if F else 0,
         "closure_max": float(closure.max()) if F else 0.0,
         "n_open_faces": n_open,
         "min_area": float(area.min()) if F else float("nan"),

@@ -233,3 +233,45 @@ def test_run_until_and_progress(packing):
     assert rec["stress"].shape == (len(rec["step"]), 2, 2) and rec["cell"].shape[1:] == (2, 2)
     sim.run_until(ctrl, done=lambda m: False, check_every=300, max_steps=600)
     assert not sim.converged
+
+
+def test_set_law_with_a_new_stiffness_recomputes_the_stress_and_rebases_the_energy_check(packing):
+    law = ContactLaw(KN, KT, 0.5, normal_damping=0.1)
+    sim = _sim(packing, law)
+    sim.run(200, FIXED, record_every=100)
+    stiffer = ContactLaw(1.5 * KN, 1.5 * KT, 0.5, normal_damping=0.1)
+    sim.set_law(stiffer)
+    # the stress of the new law at the same positions, sum f (x) b / V, f = 1.5 kn delta n + spring t on j
+    st = sim.state()
+    i, j = st["contact_i"], st["contact_j"]
+    b = (st["reduced"][j] - st["reduced"][i] + st["contact_shift"]) @ st["cell"].T
+    dist = np.hypot(b[:, 0], b[:, 1])
+    n = b / dist[:, None]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    delta = st["radii"][i] + st["radii"][j] - dist
+    f = np.where((delta > 0)[:, None], 1.5 * KN * delta[:, None] * n + st["contact_spring"][:, None] * t, 0.0)
+    ref = f.T @ b / (abs(np.linalg.det(st["cell"])) * THICK)
+    np.testing.assert_allclose(sim.measure()["stress"], ref, rtol=1e-9)
+    sim.run(1000, FIXED, record_every=100)  # no "energy created": the elastic jump is not the integrator's
+
+
+def test_local_damping_against_the_kick_by_hand():
+    """Cundall's local damping, F_local = -alpha |F| sign(v) per component: two frictionless discs pressed along
+    x and moving along both axes, one step, against the drift-force-kick sequence written out here."""
+    r, alpha, dt, rho, kn = 1.5e-3, 0.3, 1e-7, 2000.0, 2.5e8
+    x0 = np.array([[0.02, 0.025], [0.02 + 2 * r - 2e-5, 0.025]])
+    v0 = np.array([[0.02, 0.01], [-0.03, 0.01]])
+    sim = Simulation(x0, [r, r], np.diag([0.05, 0.05]), density=rho, thickness=1.0,
+                     law=ContactLaw(kn, 0.25 * kn, 0.0, local_damping=alpha), dt=dt, velocities=v0)
+    sim.run(1, FIXED, record_every=1)
+    m = rho * np.pi * r * r
+    x1 = x0 + v0 * dt  # drift, then the force at the new positions
+    overlap = 2 * r - (x1[1, 0] - x1[0, 0])
+    F = np.array([[-kn * overlap, 0.0], [kn * overlap, 0.0]])
+    f_local = -alpha * np.abs(F) * np.sign(v0)
+    v1 = v0 + (F + f_local) / m * dt
+    np.testing.assert_allclose(sim.state()["velocities"], v1, rtol=1e-12, atol=1e-18)
+    # the counter: -F_local . (v_old + v_new) / 2 dt, summed
+    work = -np.sum(f_local * 0.5 * (v0 + v1) * dt)
+    assert work > 0
+    assert sim.measure()["local_damping_dissipation"] == pytest.approx(work, rel=1e-12)

@@ -65,7 +65,7 @@ def test_slow_instability_caught_by_energy_balance(packing):
     sim = Simulation.from_state(packing, density=RHO, thickness=THICK, law=law, dt=1.6 * dtc)
     with pytest.raises(InstabilityError) as ei:
         sim.run(30000, CTRL, record_every=1000)
-    assert ei.value.cause in ("energy", "overlap", "jump")
+    assert ei.value.cause == "energy"  # without the energy check the run goes on to an overlap ~3000 steps later
     assert "1.6 x the critical estimate" in str(ei.value)
 
 
@@ -143,3 +143,50 @@ def test_a_time_step_that_is_not_positive_and_finite_is_refused(packing, dt):
     """dt <= 0 would also turn the skin bound's walk negative (neighbours.bound_advance); refused up front."""
     with pytest.raises(ValueError, match=r"dt must be a positive, finite time step in s"):
         Simulation.from_state(packing, density=RHO, thickness=THICK, law=ContactLaw(KN, KT, 0.5), dt=dt)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("friction", np.nan, "ContactLaw.friction must be a finite number"),
+    ("normal_damping", np.nan, "ContactLaw.normal_damping must be a finite number"),
+    ("kn", np.inf, "ContactLaw.kn must be a finite number"),
+])
+def test_a_non_finite_law_is_refused(field, value, match):
+    kw = dict(kn=KN, kt=KT, friction=0.5, normal_damping=0.1)
+    kw[field] = value
+    with pytest.raises(ValueError, match=match):
+        ContactLaw(**kw)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(max_strain_rate=-5.0), "max_strain_rate must be positive"),
+    (dict(max_strain_rate=np.nan), "max_strain_rate must be positive"),
+    (dict(servo_gain=-1e-3), "servo_gain must be positive"),
+    (dict(target_stress=(np.nan, 0.0)), "target_stress must be two finite numbers"),
+    (dict(strain_rate=(0.0, np.inf)), "strain_rate must be two finite numbers"),
+])
+def test_a_bad_cell_control_is_refused(kw, match):
+    with pytest.raises(ValueError, match=match):
+        CellControl(("stress", "strain"), **kw)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(radii=[0.5 * D50, np.nan, 0.5 * D50]), r"radii must be positive and finite, in m \(disc 1: nan\)"),
+    (dict(radii=[0.5 * D50, 0.5 * D50, np.inf]), r"disc 2: inf"),
+    (dict(density=0.0), "density must be positive and finite"),
+    (dict(thickness=np.nan), "thickness must be positive and finite"),
+])
+def test_bad_scene_values_are_refused_before_any_work(kw, match):
+    args = dict(radii=np.full(3, 0.5 * D50), density=RHO, thickness=THICK)
+    args.update(kw)
+    pos = np.array([[0.01, 0.01], [0.02, 0.01], [0.03, 0.03]])
+    with pytest.raises(ValueError, match=match):
+        Simulation(pos, args["radii"], np.diag([0.04, 0.04]), density=args["density"], thickness=args["thickness"],
+                   law=ContactLaw(KN, KT, 0.5, normal_damping=0.1), dt=1e-6)
+
+
+def test_a_nan_spring_is_named_not_the_discs():
+    pos = np.array([[0.01, 0.01], [0.01 + 0.99 * D50, 0.01], [0.03, 0.03]])
+    contacts = {"i": [0], "j": [1], "shift": [[0, 0]], "spring": [np.nan]}
+    with pytest.raises(ValueError, match=r"initial contact springs are not all finite \(the first at row 0\)"):
+        Simulation(pos, np.full(3, 0.5 * D50), np.diag([0.04, 0.04]), density=RHO, thickness=THICK,
+                   law=ContactLaw(KN, KT, 0.5, normal_damping=0.1), dt=1e-6, contacts=contacts)

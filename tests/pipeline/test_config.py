@@ -25,11 +25,14 @@ class TestLoad:
         assert cfg.integration.dt == 1e-6 and cfg.scene.uniformity_coefficient == 1.69
         assert 0 < cfg.dt_ratio <= cfg.integration.max_dt_fraction
 
-    def test_paper_config_lists_every_section(self):
-        # dvc.yaml tracks each section of configs/paper.yaml as params: none may be left implicit
+    def test_paper_config_lists_every_field(self):
+        # dvc.yaml tracks each field of configs/paper.yaml as a param: none may be left to a default, which DVC
+        # would not see change
         import yaml
         data = yaml.safe_load((REPO_CONFIGS / "paper.yaml").read_text())
         assert set(data) == set(PipelineConfig.model_fields) - {"name"}
+        for sec in data:
+            assert set(data[sec] or {}) == set(PipelineConfig.model_fields[sec].annotation.model_fields), sec
 
     def test_smoke_extends_paper_and_takes_its_own_name(self):
         cfg = load_config(REPO_CONFIGS / "smoke.yaml")

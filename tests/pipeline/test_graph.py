@@ -24,6 +24,13 @@ def compute_b(cfg, inputs):
     return StageOutput(ds, {}, files={"fig.txt": b"figure"})
 
 
+def compute_b_formats(cfg, inputs):
+    """compute_b whose files follow figures.formats (as the figures stage's do)."""
+    CALLS.append("b")
+    ds = xr.Dataset({"y": var(("n",), inputs["a"].x.values + cfg.slip.beta_deg, "m", "b value")})
+    return StageOutput(ds, {}, files={f"fig.{f}": f"figure {cfg.slip.beta_deg}".encode() for f in cfg.figures.formats})
+
+
 def compute_c(cfg, inputs):
     CALLS.append("c")
     ds = xr.Dataset({"z": var((), cfg.figures.dpi, "1", "c value")})
@@ -121,6 +128,32 @@ class TestFreshness:
 
 
 class TestOutputs:
+    def test_a_deleted_or_edited_extra_file_makes_its_stage_stale(self, scene):
+        make, _ = scene
+        g = make()
+        run_all(g)
+        fig = g.extra_path("b") / "fig.txt"
+        fig.unlink()
+        assert g.status("b") == ("stale", ["file figs/fig.txt is missing"])
+        CALLS.clear()
+        run_all(make())
+        assert CALLS == ["b"] and fig.read_bytes() == b"figure"
+        fig.write_bytes(b"edited")
+        assert g.status("b") == ("stale", ["file figs/fig.txt was modified"])
+
+    def test_files_of_an_earlier_config_are_removed(self, tmp_path):
+        stages = [Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:compute_a", ()),
+                  Stage("b", "files per format", ("slip", "figures"), ("a",),
+                        "tests.pipeline.test_graph:compute_b_formats", (), extra_folder="figs")]
+        def graph(**sections):
+            return Graph(stages, build_config({"name": "t", **sections}), tmp_path / "results", log=lambda m: None)
+        run_all(graph())
+        folder = graph().extra_path("b")
+        assert sorted(p.name for p in folder.iterdir()) == ["fig.pdf", "fig.png"]
+        run_all(graph(slip={"beta_deg": 30.0}, figures={"formats": ["png"]}))
+        assert [p.name for p in folder.iterdir()] == ["fig.png"]  # no pdf of beta = 45 left beside it
+        assert (folder / "fig.png").read_bytes() == b"figure 30.0"
+
     def test_artefact_attributes_are_self_describing(self, scene):
         make, _ = scene
         g = make()

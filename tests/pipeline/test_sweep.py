@@ -164,6 +164,7 @@ BAD = {
     "missing section": ("base: {base}\nvariants: [{{contct.friction: 0.3}}]\n", "'contct.friction' is not a config field"),
     "invalid value": ("base: {base}\ngrid: {{contact.friction: [0.3, -1.0]}}\n", "contact.friction"),
     "duplicate": ("base: {base}\nvariants: [{{scene.seed: 1}}, {{scene.seed: 1}}]\n", "are the same"),
+    "duplicate spelt two ways": ("base: {base}\ngrid: {{integration.dt: [1e-7, 1.0e-7]}}\n", "give the same config"),
     "missing base": ("base: nowhere.yaml\ngrid: {{scene.seed: [1]}}\n", "not found"),
 }
 
@@ -256,3 +257,13 @@ def test_killed_worker_costs_only_its_task(sweep_file, serial, tmp_path):
     ds = xr.open_dataset(results / "tsweep" / "summary.nc")
     assert list(ds["status"].values) == ["ok"] * 4
     ds.close()
+
+
+def test_summary_takes_the_validated_values(tmp_path):
+    """YAML reads 1e8 (no decimal point) as a string; the summary column holds the floats the runs used."""
+    f = tmp_path / "kn.yaml"
+    f.write_text(f"base: {REPO / 'configs' / 'smoke.yaml'}\ngrid: {{contact.kn: [1e8, 2e8]}}\n")
+    s = sweep.load_sweep(f)
+    assert [v.values["contact.kn"] for v in s.variants] == ["1e8", "2e8"]  # as YAML gives them
+    ds = sweep.summary_dataset(s, {})
+    assert ds["contact.kn"].dtype.kind == "f" and ds["contact.kn"].values.tolist() == [1e8, 2e8]

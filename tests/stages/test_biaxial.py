@@ -4,7 +4,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from stages.biaxial import ENERGY_TERMS, energy_closure
+from pipeline.dem import CellControl, Simulation
+from stages.biaxial import ENERGY_TERMS, _snapshot, energy_closure, overlapping
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "smoke" / "biaxial.nc"
 
@@ -67,3 +68,47 @@ class TestEnergyClosure:
             m = energy_closure(ds.load(), 0.01)
         assert m["energy_boundary_work_J"] > 0
         assert m["energy_balance_closed"] is True and m["energy_closure_residual"] < 1e-2, m
+
+
+class TestSnapshotContacts:
+    """The first snapshot of a pair lists the contacts with overlap > 0 (the void-cell graph's edges)."""
+
+    def _separating_pair(self, approach):
+        from pipeline.dem import ContactLaw
+        from tests.dem.helpers import KN, KT, RHO, THICK
+        r, side = 1.5e-3, 0.05
+        overlap = 1e-8  # m: a dashpot force of beta_n = 0.5 at 0.1 m/s is ~300 x kn * overlap
+        pos = np.array([[0.02, 0.025], [0.02 + 2 * r - overlap, 0.025]])
+        law = ContactLaw(KN, KT, 0.5, normal_damping=0.5)
+        sim = Simulation(pos, [r, r], np.diag([side, side]), density=RHO, thickness=THICK, law=law, dt=1e-9,
+                         velocities=[[approach / 2, 0.0], [-approach / 2, 0.0]])
+        sim.run(1, CellControl(("strain", "strain")), record_every=1)
+        return sim
+
+    def test_a_separating_contact_with_no_normal_force_is_an_edge(self):
+        sim = self._separating_pair(-0.1)  # moving apart
+        st = sim.state()
+        assert st["contact_normal_force"].tolist() == [0.0]  # the dashpot's pull is clipped
+        b = st["cell"] @ (st["reduced"][1] + st["contact_shift"][0] - st["reduced"][0])
+        assert 2 * st["radii"][0] - np.hypot(*b) > 0  # still overlapping
+        snap = _snapshot(sim, 0, True)
+        assert snap["contact_i"].tolist() == [0] and snap["contact_j"].tolist() == [1]
+
+    def test_a_pair_that_has_just_opened_is_not(self):
+        sim = self._separating_pair(-0.1)
+        sim.run(400, CellControl(("strain", "strain")), record_every=400)  # 40 nm apart: open
+        st = sim.state()
+        assert not overlapping(st).any()
+        assert _snapshot(sim, 0, True)["contact_i"].size == 0
+
+    def test_the_mask_against_the_distances(self):
+        rng = np.random.default_rng(3)
+        n = 40
+        H = np.array([[0.03, 0.004], [0.0, 0.02]])
+        st = {"reduced": rng.random((n, 2)), "cell": H, "radii": rng.uniform(1e-3, 3e-3, n),
+              "contact_i": rng.integers(0, n, 200), "contact_j": rng.integers(0, n, 200),
+              "contact_shift": rng.integers(-1, 2, (200, 2))}
+        b = (st["reduced"][st["contact_j"]] + st["contact_shift"] - st["reduced"][st["contact_i"]]) @ H.T
+        gap = np.hypot(b[:, 0], b[:, 1]) - st["radii"][st["contact_i"]] - st["radii"][st["contact_j"]]
+        assert (gap < 0).any() and (gap > 0).any()
+        np.testing.assert_array_equal(overlapping(st), gap < 0)

@@ -4,7 +4,7 @@ import pytest
 import xarray as xr
 
 from pipeline.config import build_config
-from stages.slip import stage_strains
+from stages.slip import choose_pairs, stage_strains
 
 
 def curve():
@@ -88,3 +88,28 @@ class TestDilatancyRate:
         d = dilatancy_rate(eps, ev + 1e-6 * rng.standard_normal(eps.size))
         assert d[eps > 0.04].max() == pytest.approx(0.4, abs=2e-3)
         assert d[eps < 0.01] == pytest.approx(-0.5, abs=2e-3)
+
+
+class TestChoosePairs:
+    def test_the_nearest_pairs_when_they_are_in_order(self):
+        eps = np.arange(0, 0.2, 0.005)
+        chosen, problems = choose_pairs(eps, [0.0074, 0.0349, 0.061])
+        assert chosen == [1, 7, 12] and problems == []
+
+    def test_a_later_stage_never_takes_an_earlier_pair(self):
+        # (b) and (c) both nearest the pair at 0.05: (c) takes the next one, 0.055
+        eps = np.arange(0, 0.2, 0.005)
+        chosen, problems = choose_pairs(eps, [0.01, 0.0501, 0.0502])
+        assert chosen == [2, 10, 11] and problems == []
+
+    def test_a_run_too_short_for_softening_says_so(self):
+        eps = np.arange(0, 0.051, 0.01)  # pairs up to 0.05; peak 0.0549 and softening 0.0578 beyond them
+        chosen, problems = choose_pairs(eps, [0.0137, 0.0549, 0.0578])
+        assert chosen == [1, 5, 5]
+        assert len(problems) == 1 and "(c) softening" in problems[0] and "final_axial_strain" in problems[0]
+
+    def test_a_pair_far_from_its_target_says_so(self):
+        eps = np.array([0.0, 0.01, 0.02, 0.03])
+        chosen, problems = choose_pairs(eps, [0.0, 0.01, 0.2])
+        assert chosen == [0, 1, 3]
+        assert len(problems) == 1 and "(c) softening" in problems[0] and "0.17" in problems[0]

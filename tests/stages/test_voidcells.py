@@ -17,9 +17,16 @@ class TestInvariantsOnSmokeRun:
         assert np.all(vc.euler.values == 0)
         assert np.all(vc.area_sum_rel_error.values < 1e-12)
         assert np.all(vc.min_area.values > 0)
-        # 1/<n> + 1/<l> = 1/2 with <l> = 2E/F, exact for a cellular graph on the torus
-        n, l = vc.mean_coordination.values, 2 * vc.n_edges.values / vc.n_faces.values
-        assert np.allclose(1 / n + 1 / l, 0.5, atol=1e-12)
+        # 1/<n> + 1/<l> = 1/2 with the valence l (distinct discs per cell, from the stored cells): exact in the
+        # pairs whose cells meet no disc twice, above 1/2 in the others
+        size = np.diff(vc.face_vertex_offset.values)
+        face0 = vc.pair_face_offset.values
+        for p in range(vc.sizes["pair"]):
+            f = slice(face0[p], face0[p + 1])
+            cut = int(np.count_nonzero(size[f] > vc.face_valence.values[f]))
+            assert vc.n_cut_vertex_faces.values[p] == cut
+            resid = 1 / vc.mean_coordination.values[p] + 1 / vc.face_valence.values[f].mean() - 0.5
+            assert abs(resid) < 1e-12 if cut == 0 else resid > 0
 
     def test_stored_cells_rebuild_exactly(self, smoke_results):
         root = smoke_results[0]

@@ -70,7 +70,8 @@ class TestBandOrientation:
         ang, unc, d = band_orientation(cells, stripes(cells, 30.0, L / 5), return_details=True)
         assert np.isclose(d["peak_wavelength"], L / 5, rtol=0.15)
         assert d["angles_deg"][np.argmax(d["angular_spectrum"])] == pytest.approx(ang, abs=3)
-        assert np.isclose(unc, np.hypot(d["peak_width_deg"], d["resolution_deg"]))
+        assert np.isclose(unc, np.hypot(d["standard_error_deg"], d["resolution_deg"]))
+        assert d["standard_error_deg"] < d["peak_width_deg"]  # a peak's location is known better than its width
 
     @settings(max_examples=8, deadline=None)
     @given(theta=st.floats(-89.0, 90.0))
@@ -91,3 +92,63 @@ class TestRasterize:
         # grid of 2 x 2 pixels per cell, offset from the cell centres: exact assignment
         img = rasterize(c.centroid + 1e-9, np.arange(c.n_faces), H, (8, 8))
         assert np.all(np.bincount(img.astype(int).ravel(), minlength=16) == 4)
+
+
+def random_band_field(c, theta_deg, spread_deg, rng, noise=0.0):
+    """One realisation of a Gaussian random field on the cells' centroids whose power lies on the cell's
+    wave-vector lattice at band angles ~ N(theta, spread) and wavelengths L/8 - L/3, plus white noise."""
+    H = c.cell
+    L = np.sqrt(np.linalg.det(H))
+    G = 2 * np.pi * np.linalg.inv(H).T
+    m = np.array([(a, b) for a in range(-12, 13) for b in range(0, 13) if (b > 0 or a > 0)], float)
+    k = m @ G.T
+    kk = np.hypot(k[:, 0], k[:, 1])
+    band = np.rad2deg(np.arctan2(k[:, 1], k[:, 0])) + 90.0
+    dev = (band - theta_deg + 90) % 180 - 90
+    power = np.exp(-0.5 * (dev / spread_deg) ** 2) * ((2 * np.pi / kk >= L / 8) & (2 * np.pi / kk <= L / 3))
+    amp = np.sqrt(power) * rng.standard_normal((2, len(k)))
+    ph = c.centroid @ k.T
+    return (np.cos(ph) @ amp[0] + np.sin(ph) @ amp[1]) + noise * rng.standard_normal(c.n_faces)
+
+
+class TestUncertainty:
+    """The reported standard error is the scatter of the angle over realisations of one random field."""
+
+    def test_standard_error_matches_the_scatter_over_realisations(self, cells):
+        rng = np.random.default_rng(11)
+        angles, errors = [], []
+        for _ in range(60):
+            a, _, d = band_orientation(cells, random_band_field(cells, 35.0, 8.0, rng, noise=0.5),
+                                       return_details=True)
+            angles.append(a)
+            errors.append(d["standard_error_deg"])
+        a = np.asarray(angles)
+        scatter = np.sqrt(np.mean(((a - 35.0 + 90) % 180 - 90) ** 2))
+        ratio = scatter / np.sqrt(np.mean(np.square(errors)))
+        assert 0.6 < ratio < 1.6, (scatter, np.mean(errors))
+        # and the old measure, the peak's width, is no such thing: several times the scatter
+        assert np.mean([band_orientation(cells, random_band_field(cells, 35.0, 8.0, rng, noise=0.5),
+                                         return_details=True)[2]["peak_width_deg"] for _ in range(5)]) > 2 * scatter
+
+
+class TestSignificance:
+    def test_noise_is_not_a_band(self, cells):
+        ps = []
+        for seed in range(10):
+            phi = np.random.default_rng(seed).standard_normal(cells.n_faces)
+            ps.append(band_orientation(cells, phi, null_samples=49, return_details=True)[2]["p"])
+        assert sum(p <= 0.05 for p in ps) <= 2, ps
+        assert np.median(ps) > 0.2, ps
+
+    def test_a_band_under_noise_is(self, cells):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        phi = stripes(cells, 40.0, L / 4) + np.random.default_rng(5).standard_normal(cells.n_faces)
+        ang, unc, d = band_orientation(cells, phi, null_samples=49, return_details=True)
+        assert d["p"] == pytest.approx(1 / 50)
+        assert angdiff(ang, 40.0) <= 2 * unc
+
+    def test_the_same_field_gets_the_same_p(self, cells):
+        phi = np.random.default_rng(7).standard_normal(cells.n_faces)
+        p1 = band_orientation(cells, phi, null_samples=19, return_details=True)[2]["p"]
+        p2 = band_orientation(cells, phi, null_samples=19, return_details=True)[2]["p"]
+        assert p1 == p2

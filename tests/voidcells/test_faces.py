@@ -33,7 +33,11 @@ def check_invariants(c, H):
     assert np.isclose(c.area.sum(), np.linalg.det(H), rtol=1e-12)
     assert np.all(c.area > 0) and inv["min_area"] > 0
     assert inv["closure_max"] < 1e-12 * np.sqrt(abs(np.linalg.det(H)))
-    assert abs(1 / inv["mean_coordination"] + 1 / inv["mean_face_size"] - 0.5) < 1e-12
+    # 1/<n> + 1/<l> = 1/2 with the valence l: exact without cut-vertex faces, else above it
+    resid = 1 / inv["mean_coordination"] + 1 / c.valence.mean() - 0.5
+    assert inv["coordination_valence_residual"] == resid
+    assert inv["n_cut_vertex_faces"] == np.count_nonzero(np.diff(c.offsets) > c.valence)
+    assert abs(resid) < 1e-12 if inv["n_cut_vertex_faces"] == 0 else resid > 1e-6
     # integer shifts of every face sum to zero: recompute from the unwrapped polygon
     X = c.unwrapped_vertices()
     for f in range(c.n_faces):
@@ -161,6 +165,24 @@ class TestExtractVoidCells:
         assert c.invariants["crossings_resolved"] == 1
         assert c.n_faces == 17  # one square split into two triangles
         assert sorted(np.bincount(c.valence).tolist()) == [0, 0, 0, 2, 15]
+        check_invariants(c, H)
+
+    def test_a_cell_that_meets_a_disc_twice_breaks_the_valence_identity(self):
+        # a triangle of two small discs a, b and lattice disc 0 hangs into the void square next to 0: that
+        # square's walk meets 0 twice (a cut vertex), its valence is one less than its vertex count
+        x, r, H = square_lattice(4, 4)
+        ci, cj, cs = contacts(x, r, H)
+        x = np.vstack([x, [[0.45, 0.3], [0.3, 0.45]]])
+        r = np.r_[r, 0.05, 0.05]
+        ci, cj, cs = np.r_[ci, 0, 0, 16], np.r_[cj, 16, 17, 17], np.r_[cs, [[0, 0], [0, 0], [0, 0]]]
+        c = extract_void_cells(x, r, H, ci, cj, cs)
+        inv = c.invariants
+        assert inv["n_cut_vertex_faces"] == 1
+        # V = 18, E = 32 + 3, F = 16 + 1 (the triangle): <n> = 70/18; valences 15 x 4, 3, and 6 around the
+        # square with the triangle in it (its walk: 4 lattice discs, a, b, and 0 again: 7 vertices)
+        assert (inv["n_vertices"], inv["n_edges"], inv["n_faces"]) == (18, 35, 17)
+        assert sorted(np.diff(c.offsets).tolist()) == [3] + [4] * 15 + [7]
+        assert inv["coordination_valence_residual"] == pytest.approx(18 / 70 + 17 / 69 - 0.5, rel=1e-12)
         check_invariants(c, H)
 
     def test_pruning_counts_reach_the_invariants(self):
