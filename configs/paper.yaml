@@ -64,7 +64,7 @@ slip:
   softening_fraction: 0.5       # open: (c) halfway from peak to critical state, after the peak
   strains: null
   band_pixel: 0.5              # open: two pixels per mean void cell resolve the bands
-  band_null_samples: 99         # open: p down to 0.01 against fields shuffled among the cells; ~0.2 s a pair
+  band_null_samples: 99         # open: p down to 0.01 against isotropic spectra of the same radial profile
 figures:
   dpi: 150
   formats: [png, pdf]

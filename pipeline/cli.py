@@ -185,8 +185,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot write {where}: {exc.strerror or exc} ({hint})", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        print(f"interrupted: {exc or 'no checkpoint (the stage had not started stepping)'}; "
-              "re-run the same command to resume", file=sys.stderr)
+        from pipeline.checkpoint import Interrupted
+        if isinstance(exc, Interrupted):  # a stage with checkpoints wrote one, or had just finished
+            print(f"interrupted: {exc}; re-run the same command to resume", file=sys.stderr)
+        else:
+            print("interrupted: nothing of the stage that was running was written (the stages finished before it "
+                  "are kept); re-run the same command to go on", file=sys.stderr)
         return 130
     except StageError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -151,13 +151,15 @@ class SlipConfig(Section):
     band_pixel: float = Field(0.5, gt=0.05, le=2.0,
                               description="raster pixel of the band spectrum / mean void-cell size [1]")
     band_null_samples: int = Field(99, ge=0, le=9999,
-                                   description="shuffled fields behind each band's significance p (0: no test) [1]")
+                                   description="isotropic spectra drawn for each band's significance p (0: no test) [1]")
 
     @field_validator("strains")
     @classmethod
     def _three(cls, v):
         if v is not None and (len(v) != 3 or any(not 0 <= s < 1 for s in v)):
             raise ValueError("strains must list exactly three axial strains in [0, 1)")
+        if v is not None and not v[0] < v[1] < v[2]:
+            raise ValueError(f"strains {v} must be in loading order, (a) < (b) < (c)")
         return v
 
 
@@ -175,8 +177,9 @@ class ExecutionConfig(Section):
 class PipelineConfig(Section):
     """The whole scene and every stage's settings."""
 
-    # not "." or "..": the name is a folder under results/
-    name: str = Field(..., pattern=r"^[A-Za-z0-9_.=-]*[A-Za-z0-9_=-][A-Za-z0-9_.=-]*$", description="results folder name")
+    # not starting with '.': not '.', '..' (outside results/) or '.shared' (the sweeps' stage cache)
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_=-][A-Za-z0-9_.=-]*$",
+                      description="results folder name (letters, digits, _ . = -, not starting with '.')")
     scene: SceneConfig = SceneConfig()
     contact: ContactConfig = ContactConfig()
     integration: IntegrationConfig = IntegrationConfig()

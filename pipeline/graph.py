@@ -15,6 +15,7 @@ Run order for one stage (``Runner.run``):
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import inspect
@@ -251,22 +252,21 @@ class Graph:
                                 self.config.execution.checkpoint_every_steps)
             kwargs["checkpoint"] = ckpt
         t0 = time.perf_counter()
-        with graceful_interrupt():
+        # a stage that takes checkpoints turns Ctrl-C into a flag it reads between chunks (it writes a checkpoint,
+        # then raises Interrupted); any other stage is stopped at once, before it writes anything
+        with graceful_interrupt() if ckpt is not None else contextlib.nullcontext():
             out = compute(self.config, inputs, **kwargs)
-            if interrupt_requested():  # a stage without checkpoints ran on: keep nothing of it, stop here
-                raise Interrupted(f"[{name}] Ctrl-C while it ran: its artefact was not written")
+        stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, go no further
         wall = time.perf_counter() - t0
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
                                 config_json=json.dumps(parts["config"], sort_keys=True, separators=(",", ":")),
                                 upstream={k: v for k, v in parts["upstream"].items() if v},
                                 code_version=self.code_version(name, parts))
         extra = self.extra_path(name)
+        old_files = (self._stamp(name) or {}).get("files", {})
         for rel, data in sorted(out.files.items()):
             atomic_write_bytes(extra / rel, data)
-        if extra is not None and extra.is_dir():  # files of an earlier config (a format no longer asked for) go
-            for f in sorted(extra.rglob("*")):
-                if f.is_file() and f.relative_to(extra).as_posix() not in out.files:
-                    f.unlink()
+        self._remove_old_files(name, old_files, out.files)
         files = {rel: hashlib.sha256(data).hexdigest() for rel, data in sorted(out.files.items())}
         metrics = {**out.metrics, "wall_time_s": round(wall, 3)}
         atomic_write_json(self.metrics_path(name), metrics)
@@ -275,6 +275,16 @@ class Graph:
         if ckpt is not None:
             ckpt.clear()
         self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")
+        if stop:
+            raise Interrupted(f"Ctrl-C as [{name}] finished: it was written, the stages after it were not run")
+
+    def _remove_old_files(self, name: str, old_files: dict[str, str], new_files) -> None:
+        """Remove the files the stage wrote for an earlier config (its last stamp lists them) that the new run did
+        not write again, e.g. the PDFs of a format no longer asked for; nothing else in the folder."""
+        for rel in sorted(set(old_files) - set(new_files)):
+            f = self.extra_path(name) / rel
+            if f.is_file():
+                f.unlink()
 
     # ---------------------------------------------------------------- shared cache
     def _shared_entry(self, name: str) -> Path | None:
@@ -289,10 +299,8 @@ class Graph:
         atomic_write_bytes(entry / "artefact.nc", self.artefact_path(name).read_bytes())
         atomic_write_bytes(entry / "metrics.json", self.metrics_path(name).read_bytes())
         extra = self.extra_path(name)
-        if extra is not None and extra.is_dir():
-            for f in sorted(extra.rglob("*")):
-                if f.is_file():
-                    atomic_write_bytes(entry / "extra" / f.relative_to(extra), f.read_bytes())
+        for rel in sorted((self._stamp(name) or {}).get("files", {})):  # the stage's own files, no one else's
+            atomic_write_bytes(entry / "extra" / rel, (extra / rel).read_bytes())
         atomic_write_bytes(entry / "stamp.json", self.stamp_path(name).read_bytes())  # last: marks it complete
 
     def _restore_shared(self, name: str) -> bool:
@@ -303,7 +311,9 @@ class Graph:
         if sha256_file(entry / "artefact.nc") != stamp["sha256"]:
             self.log(f"[{name}] shared cache entry {entry} is damaged; recomputing")
             return False
+        old_files = (self._stamp(name) or {}).get("files", {})
         atomic_write_bytes(self.artefact_path(name), (entry / "artefact.nc").read_bytes())
+        self._remove_old_files(name, old_files, stamp.get("files", {}))
         if (entry / "extra").is_dir():
             for f in sorted((entry / "extra").rglob("*")):
                 if f.is_file():

@@ -21,7 +21,7 @@ import xarray as xr
 
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
-from pipeline.graph import StageOutput
+from pipeline.graph import StageError, StageOutput
 from pipeline.voidcells import LEFT, RIGHT, band_orientation, slip_field, slip_statistics, velocity_gradients
 from stages.voidcells import load_pair_cells
 
@@ -52,6 +52,9 @@ def choose_pairs(pair_eps, targets) -> tuple[list[int], list[str]]:
     stage with no later pair left takes the previous stage's, a run too short for it; a pair farther from
     its target than the pairs' spacing). pair_eps (P,) ascending; targets (3,)."""
     pair_eps = np.asarray(pair_eps, float)
+    if pair_eps.size == 0:
+        raise StageError("[slip] the biaxial run has no snapshot pair: lower biaxial.snapshot_every_strain or raise "
+                         "biaxial.final_axial_strain")
     spacing = float(np.max(np.diff(pair_eps))) if pair_eps.size > 1 else np.inf
     chosen, problems = [], []
     for s, t in enumerate(targets):
@@ -154,8 +157,8 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         v[f"band_contrast_{sense}"] = var(("pair",), [r[sense]["contrast"] for r in results], "1",
                                           "angular spectrum's maximum over its mean")
         v[f"band_significance_p_{sense}"] = var(("pair",), [r[sense]["angle_p"] for r in results], "1",
-                                                "p of the contrast against fields shuffled among the cells "
-                                                "(nan: slip.band_null_samples = 0)")
+                                                "p of the peak contrast against isotropic spectra of the same "
+                                                "radial profile (nan: slip.band_null_samples = 0)")
         for key, units in (("mean", "1"), ("negative_area_fraction", "1"), ("top_share", "1")):
             v[f"{key}_{sense}"] = var(("pair",), [r[sense]["stats"][key] for r in results], units,
                                       f"{key.replace('_', ' ')} of {sense} slip (area-weighted)")
@@ -174,7 +177,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
             r = results[p][sense]
             metrics[f"{label}_{sense}_band_angle_deg"] = r["angle"]
             metrics[f"{label}_{sense}_band_angle_unc_deg"] = r["angle_unc"]
-            metrics[f"{label}_{sense}_band_p"] = r["angle_p"]
+            metrics[f"{label}_{sense}_band_p"] = r["angle_p"] if np.isfinite(r["angle_p"]) else None  # no test
             metrics[f"{label}_{sense}_mean"] = r["stats"]["mean"]
             metrics[f"{label}_{sense}_negative_area_fraction"] = r["stats"]["negative_area_fraction"]
             metrics[f"{label}_{sense}_top10_share"] = r["stats"]["top_share"]

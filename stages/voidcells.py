@@ -98,9 +98,10 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         "mean_coordination": float(np.mean(inv["mean_coordination"])),
         "mean_valence": float(np.mean(inv["mean_valence"])),
         "cut_vertex_faces_total": int(np.sum(inv["n_cut_vertex_faces"])),
-        # over the pairs without cut-vertex cells only: there the identity is exact (faces.py)
-        "coordination_valence_identity_max": float(np.max(np.abs(inv["coordination_valence_residual"]),
-                                                          where=inv["n_cut_vertex_faces"] == 0, initial=0.0)),
+        # over the pairs without cut-vertex cells only: there the identity is exact (faces.py); None if none is
+        "coordination_valence_identity_pairs": int(np.sum(inv["n_cut_vertex_faces"] == 0)),
+        "coordination_valence_identity_max": (float(np.max(np.abs(inv["coordination_valence_residual"][
+            inv["n_cut_vertex_faces"] == 0]))) if np.any(inv["n_cut_vertex_faces"] == 0) else None),
     }
     return StageOutput(ds, metrics)
 

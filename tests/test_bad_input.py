@@ -122,7 +122,7 @@ class TestStageErrors:
         _, rest = proc.communicate(timeout=600)
         err = "".join(seen) + rest
         assert proc.returncode == 130, err
-        assert "[packing] Ctrl-C while it ran: its artefact was not written" in err
+        assert "interrupted: nothing of the stage that was running was written" in err
         assert "[consolidation]" not in err
         assert snapshot(results) == before
 

@@ -31,8 +31,9 @@ Conventions
 * Statistics: ``top_share`` = sum of A|phi| over the ceil(0.1 F) cells with the largest
   |phi|, divided by sum of A|phi| over all cells.
 * Bands (``bands``): power spectrum of a nearest-centroid raster of the periodic cell;
-  angle of the angular-spectrum peak (degrees from x, in (-90, 90]); uncertainty = angular
-  width of the peak (+ lattice resolution).
+  angle of the angular-spectrum peak (degrees from x, in (-90, 90]); uncertainty = its
+  standard error by a parametric bootstrap (+ lattice resolution); significance p against
+  isotropic spectra of the same radial profile.
 """
 from .bands import band_orientation, rasterize
 from .faces import VoidCellError, VoidCells, extract_void_cells, walk_faces
@@ -54,8 +55,10 @@ CONVENTIONS = {
                          "of a nearest-centroid raster of phi on the periodic cell, wavelengths >= 3 "
                          "mean cell sizes; refined by a background-subtracted doubled-angle mean "
                          "within +/-20 deg; angle of the bands from the x axis, CCW, in (-90, 90]; "
-                         "uncertainty = angular width of the peak (+) half the wave-vector lattice "
-                         "spacing at the peak wave number, in quadrature"),
+                         "uncertainty = the angle's standard error (parametric bootstrap: mode powers "
+                         "times Exp(1), 200 resamples) (+) half the wave-vector lattice spacing at the peak "
+                         "wave number, in quadrature; significance p = the angular contrast against isotropic "
+                         "spectra with the same shell-mean powers"),
     "crossings": ("of each pair of crossing branch segments the contact with the smaller overlap "
                   "r_p + r_q - |b| is dropped (ties: larger canonical index)"),
     "pruning": "rattlers, then degree <= 1 repeatedly (pendants), then the largest component",

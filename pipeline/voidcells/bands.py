@@ -21,17 +21,21 @@ Method (fixed here, stated in the artefacts):
 5. Uncertainty: the standard error of that angle, added in quadrature to half the angular
    spacing of the wave-vector lattice at the peak's mean wave number (the resolution limit
    of a finite periodic cell).  The standard error treats the field as one realisation of
-   a random field: each mode's power scatters about its mean like an exponential variable
-   (standard deviation = mean), independently but for the pair m, -m of a real field, so
-   to first order var(angle) = 2 sum_i w_i^2 (theta_i - angle)^2 / (sum_i w_i)^2 over the
-   weights of step 4 (tests/voidcells/test_bands.py checks it against the scatter of
-   the angle over realisations).  The angular width of the peak is not an uncertainty: it
-   is about window/sqrt(3) for any field, noise included.
+   a random field, whose mode powers scatter about their means like exponential variables,
+   independently but for the pair m, -m of a real field (one of each pair is kept): a
+   parametric bootstrap multiplies each mode's power by an Exp(1) variable, ``bootstrap``
+   times, redoes steps 3 - 4 (peak, window and all) and takes the RMS deviation of the
+   angles (tests/voidcells/test_bands.py: 0.7 - 1.3 x the scatter over realisations of
+   band fields 8 - 40 deg wide).  The angular width of the peak is no uncertainty: it is
+   about window / sqrt(3) for any field, noise included.
 6. Significance (``null_samples`` > 0): the peak's contrast, the smoothed angular spectrum's
-   maximum over its mean, against the same statistic of ``null_samples`` fields with the
-   values shuffled among the cells (no spatial structure left; fixed seed, so
-   deterministic): p = (1 + number of shuffles with a contrast at least as high) /
-   (null_samples + 1).  A band is there only where p is small.
+   maximum over its mean, against that of ``null_samples`` isotropic spectra with the same
+   radial profile: each mode's power drawn as the mean power of its shell of wave numbers
+   (width 2 pi / sqrt(det H)) times an Exp(1) variable, as an isotropic Gaussian field's
+   would scatter; p = (1 + number of draws with a contrast at least as high) /
+   (null_samples + 1).  Spatial correlation alone does not make a band: isotropic
+   correlated fields get p <= 0.05 in 0 - 8 % of realisations.  Both use a fixed seed, so
+   the same field gets the same numbers.
 """
 from __future__ import annotations
 
@@ -75,7 +79,8 @@ def _raster_index(centroid, cell, shape):
 
 def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=None,
                      lambda_max=None, smooth_deg: float = 4.0, window_deg: float = 20.0,
-                     angle_range=None, null_samples: int = 0, return_details: bool = False):
+                     angle_range=None, null_samples: int = 0, bootstrap: int = 200,
+                     return_details: bool = False):
     """Orientation (deg, in (-90, 90]) of the dominant band structure of ``phi``.
 
     ``cells`` is a VoidCells (or anything with ``centroid`` and ``area``); ``phi`` (F,).
@@ -100,8 +105,7 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     lmin = 3.0 * h if lambda_min is None else float(lambda_min)
     lmax = np.inf if lambda_max is None else float(lambda_max)
     n = [max(16, 2 * int(np.ceil(np.linalg.norm(H[:, i]) / (pixel * h) / 2))) for i in (0, 1)]
-    idx = _raster_index(cen, H, n)
-    img = p[idx] - (area * p).sum() / area.sum()
+    img = p[_raster_index(cen, H, n)] - (area * p).sum() / area.sum()
     P = np.abs(np.fft.fft2(img)) ** 2
     m1 = np.fft.fftfreq(n[0]) * n[0]
     m2 = np.fft.fftfreq(n[1]) * n[1]
@@ -115,50 +119,29 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     sel = (kk > 0) & (lam >= lmin) & (lam <= lmax)
     # drop the Nyquist row/column (their sign of k is ambiguous)
     sel &= (np.abs(M1) < n[0] / 2) & (np.abs(M2) < n[1] / 2)
+    # one of each pair m, -m: a real field's two have the same power and the same band angle
+    sel &= (M1 > 0) | ((M1 == 0) & (M2 > 0))
     w = P[sel]
     th = _wrap180(np.rad2deg(np.arctan2(ky[sel], kx[sel])) + 90.0)
     kw = kk[sel]
     if w.sum() <= 0:
         raise ValueError("the field has no power in the selected wavelength range")
-    # angular spectrum, 1 deg bins over (-90, 90]
-    centers = np.arange(-89.5, 90.0, 1.0)
-    bins = np.clip(np.floor(th + 90.0).astype(int), 0, 179)
-    d = np.arange(-90, 90)
-    ker = np.exp(-0.5 * (d / smooth_deg) ** 2)
-    ker_hat = np.fft.fft(np.roll(ker / ker.sum(), -90))
-    searched = np.ones(180, bool)
-    if angle_range is not None:
-        lo, hi = angle_range
-        searched = (centers >= lo) & (centers <= hi)
-
-    def spectrum(weights):
-        """(smoothed angular spectrum (180,), its contrast: maximum where searched over the mean)."""
-        hist = np.bincount(bins, weights=weights, minlength=180)[:180]
-        sm = np.real(np.fft.ifft(np.fft.fft(hist) * ker_hat))
-        return sm, float(np.max(sm[searched]) / np.mean(sm))
-
-    smooth, contrast = spectrum(w)
-    peak = centers[int(np.argmax(np.where(searched, smooth, -np.inf)))]
-    dev = _wrap180(th - peak)
-    inwin = np.abs(dev) <= window_deg
-    bg = np.median(w)
-    ww = np.clip(w - bg, 0.0, None) * inwin
-    if ww.sum() <= 0:
-        ww = w * inwin
-    two = np.deg2rad(2 * th)
-    ang = 0.5 * np.rad2deg(np.arctan2((ww * np.sin(two)).sum(), (ww * np.cos(two)).sum()))
-    ang = float(_wrap180(ang))
-    dd = _wrap180(th - ang)
-    width = float(np.sqrt((ww * dd ** 2).sum() / ww.sum()))
-    se = float(np.sqrt(2.0 * (ww ** 2 * dd ** 2).sum()) / ww.sum())  # m and -m: one independent power
-    kmean = float((ww * kw).sum() / ww.sum())
+    est = _Estimator(th, kw, smooth_deg, window_deg, angle_range)
+    ang, width, kmean, contrast, smooth = est(w)
+    if ang is None:
+        raise ValueError("the field has no power in the selected wavelength range")
+    rng = np.random.default_rng(NULL_SEED)
+    # parametric bootstrap: each mode's power times an Exp(1) variable, the whole estimate redone
+    boot = [est(w * rng.exponential(size=w.size))[0] for _ in range(int(bootstrap))]
+    boot = np.array([b for b in boot if b is not None])
+    se = float(np.sqrt(np.mean(_wrap180(boot - ang) ** 2))) if boot.size else float("nan")
     dk = 2 * np.pi / np.sqrt(detH)
     res = float(np.rad2deg(dk / kmean)) / 2.0
     unc = float(np.hypot(se, res))
     if return_details:
         details = {
             "raster": img,
-            "angles_deg": centers,
+            "angles_deg": est.centers,
             "angular_spectrum": smooth,
             "peak_wavelength": 2 * np.pi / kmean,
             "peak_width_deg": width,
@@ -168,23 +151,61 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
             "grid_shape": tuple(n),
         }
         if null_samples > 0:
-            details["p"] = _shuffle_p(p, area, idx, sel, spectrum, contrast, int(null_samples))
+            shell = np.floor(kw / dk).astype(np.int64)
+            details["p"] = _shell_null_p(w, shell, est, contrast, int(null_samples), rng)
         return ang, unc, details
     return ang, unc
 
 
-#: the seed of the shuffles of the significance test (fixed: the same field gets the same p)
+class _Estimator:
+    """Steps 3 - 4 of the module docstring for mode powers w (one per mode pair, at band angles th, deg, and wave
+    numbers kw, 1/m): (angle, peak width, mean wave number, contrast, smoothed angular spectrum); angle None if
+    no power is left to weigh."""
+
+    def __init__(self, th, kw, smooth_deg, window_deg, angle_range):
+        self.th, self.kw, self.window = th, kw, window_deg
+        self.centers = np.arange(-89.5, 90.0, 1.0)  # 1 deg bins over (-90, 90]
+        self.bins = np.clip(np.floor(th + 90.0).astype(int), 0, 179)
+        d = np.arange(-90, 90)
+        ker = np.exp(-0.5 * (d / smooth_deg) ** 2)
+        self.ker_hat = np.fft.fft(np.roll(ker / ker.sum(), -90))
+        self.searched = np.ones(180, bool)
+        if angle_range is not None:
+            lo, hi = angle_range
+            self.searched = (self.centers >= lo) & (self.centers <= hi)
+        self.two = np.deg2rad(2 * th)
+
+    def spectrum(self, w):
+        """(smoothed angular spectrum (180,), its contrast: maximum where searched over the mean)."""
+        hist = np.bincount(self.bins, weights=w, minlength=180)[:180]
+        sm = np.real(np.fft.ifft(np.fft.fft(hist) * self.ker_hat))
+        return sm, float(np.max(sm[self.searched]) / np.mean(sm))
+
+    def __call__(self, w):
+        smooth, contrast = self.spectrum(w)
+        peak = self.centers[int(np.argmax(np.where(self.searched, smooth, -np.inf)))]
+        inwin = np.abs(_wrap180(self.th - peak)) <= self.window
+        ww = np.clip(w - np.median(w), 0.0, None) * inwin  # less a white background
+        if ww.sum() <= 0:
+            ww = w * inwin
+        if ww.sum() <= 0:
+            return None, np.nan, np.nan, contrast, smooth
+        ang = float(_wrap180(0.5 * np.rad2deg(np.arctan2((ww * np.sin(self.two)).sum(),
+                                                          (ww * np.cos(self.two)).sum()))))
+        dd = _wrap180(self.th - ang)
+        width = float(np.sqrt((ww * dd ** 2).sum() / ww.sum()))
+        return ang, width, float((ww * self.kw).sum() / ww.sum()), contrast, smooth
+
+
+#: the seed of the bootstrap and of the isotropic draws (fixed: the same field gets the same numbers)
 NULL_SEED = 20240611
 
 
-def _shuffle_p(p, area, idx, sel, spectrum, contrast, samples):
-    """p of the contrast against ``samples`` fields with the values p shuffled among the cells (module
-    docstring, step 6)."""
-    rng = np.random.default_rng(NULL_SEED)
+def _shell_null_p(w, shell, est, contrast, samples, rng):
+    """p of the contrast against ``samples`` isotropic spectra: each mode's power drawn as its shell's mean power
+    times an Exp(1) variable (module docstring, step 6)."""
+    mean = np.bincount(shell, weights=w) / np.maximum(np.bincount(shell), 1)
     higher = 0
     for _ in range(samples):
-        q = rng.permutation(p)
-        img = q[idx] - (area * q).sum() / area.sum()
-        _, c = spectrum((np.abs(np.fft.fft2(img)) ** 2)[sel])
-        higher += c >= contrast
+        higher += est.spectrum(mean[shell] * rng.exponential(size=w.size))[1] >= contrast
     return (1 + higher) / (samples + 1)

@@ -150,8 +150,9 @@ class TestOutputs:
         run_all(graph())
         folder = graph().extra_path("b")
         assert sorted(p.name for p in folder.iterdir()) == ["fig.pdf", "fig.png"]
+        (folder / "notes.txt").write_text("the user's own")  # not the stage's: stays
         run_all(graph(slip={"beta_deg": 30.0}, figures={"formats": ["png"]}))
-        assert [p.name for p in folder.iterdir()] == ["fig.png"]  # no pdf of beta = 45 left beside it
+        assert sorted(p.name for p in folder.iterdir()) == ["fig.png", "notes.txt"]  # no pdf of beta = 45 left
         assert (folder / "fig.png").read_bytes() == b"figure 30.0"
 
     def test_artefact_attributes_are_self_describing(self, scene):

@@ -113,3 +113,11 @@ class TestChoosePairs:
         chosen, problems = choose_pairs(eps, [0.0, 0.01, 0.2])
         assert chosen == [0, 1, 3]
         assert len(problems) == 1 and "(c) softening" in problems[0] and "0.17" in problems[0]
+
+
+def test_explicit_strains_must_come_in_loading_order():
+    from pipeline.config import ConfigError
+    with pytest.raises(ValueError, match=r"must be in loading order"):
+        build_config({"name": "t", "slip": {"strains": [0.05, 0.03, 0.01]}})
+    assert build_config({"name": "t", "slip": {"strains": [0.01, 0.03, 0.05]}}).slip.strains == [0.01, 0.03, 0.05]
+    assert issubclass(ConfigError, ValueError)

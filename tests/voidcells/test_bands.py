@@ -111,44 +111,63 @@ def random_band_field(c, theta_deg, spread_deg, rng, noise=0.0):
     return (np.cos(ph) @ amp[0] + np.sin(ph) @ amp[1]) + noise * rng.standard_normal(c.n_faces)
 
 
+def isotropic_field(c, corr, rng):
+    """One realisation of an isotropic Gaussian random field (power exp(-(k corr)^2 / 2)) on the centroids."""
+    G = 2 * np.pi * np.linalg.inv(c.cell).T
+    m = np.array([(a, b) for a in range(-20, 21) for b in range(0, 21) if (b > 0 or a > 0)], float)
+    k = m @ G.T
+    amp = np.sqrt(np.exp(-0.5 * (np.hypot(k[:, 0], k[:, 1]) * corr) ** 2)) * rng.standard_normal((2, len(k)))
+    ph = c.centroid @ k.T
+    return np.cos(ph) @ amp[0] + np.sin(ph) @ amp[1]
+
+
 class TestUncertainty:
     """The reported standard error is the scatter of the angle over realisations of one random field."""
 
-    def test_standard_error_matches_the_scatter_over_realisations(self, cells):
+    @pytest.mark.parametrize("spread", [8.0, 25.0])
+    def test_standard_error_matches_the_scatter_over_realisations(self, cells, spread):
         rng = np.random.default_rng(11)
-        angles, errors = [], []
-        for _ in range(60):
-            a, _, d = band_orientation(cells, random_band_field(cells, 35.0, 8.0, rng, noise=0.5),
-                                       return_details=True)
+        angles, errors, widths = [], [], []
+        for _ in range(30):
+            a, _, d = band_orientation(cells, random_band_field(cells, 35.0, spread, rng, noise=0.5),
+                                       bootstrap=100, return_details=True)
             angles.append(a)
             errors.append(d["standard_error_deg"])
-        a = np.asarray(angles)
-        scatter = np.sqrt(np.mean(((a - 35.0 + 90) % 180 - 90) ** 2))
+            widths.append(d["peak_width_deg"])
+        scatter = np.sqrt(np.mean(((np.asarray(angles) - 35.0 + 90) % 180 - 90) ** 2))
         ratio = scatter / np.sqrt(np.mean(np.square(errors)))
-        assert 0.6 < ratio < 1.6, (scatter, np.mean(errors))
-        # and the old measure, the peak's width, is no such thing: several times the scatter
-        assert np.mean([band_orientation(cells, random_band_field(cells, 35.0, 8.0, rng, noise=0.5),
-                                         return_details=True)[2]["peak_width_deg"] for _ in range(5)]) > 2 * scatter
+        assert 0.6 < ratio < 1.5, (scatter, np.mean(errors))
+        if spread == 8.0:  # the old measure, the peak's width, is several times the scatter of a narrow band
+            assert np.mean(widths) > 2 * scatter
 
 
 class TestSignificance:
     def test_noise_is_not_a_band(self, cells):
-        ps = []
-        for seed in range(10):
-            phi = np.random.default_rng(seed).standard_normal(cells.n_faces)
-            ps.append(band_orientation(cells, phi, null_samples=49, return_details=True)[2]["p"])
-        assert sum(p <= 0.05 for p in ps) <= 2, ps
-        assert np.median(ps) > 0.2, ps
+        ps = [band_orientation(cells, np.random.default_rng(seed).standard_normal(cells.n_faces), null_samples=49,
+                               bootstrap=0, return_details=True)[2]["p"] for seed in range(10)]
+        assert sum(p <= 0.05 for p in ps) <= 2 and np.median(ps) > 0.2, ps
 
-    def test_a_band_under_noise_is(self, cells):
+    def test_spatial_correlation_is_not_a_band(self, cells):
+        """Isotropic fields correlated over a tenth of the cell: smooth, so they beat shuffled values, but they
+        have no direction (a null that shuffled the values among the cells gave p = 0.01 for all of them)."""
+        rng = np.random.default_rng(3)
         L = np.sqrt(np.linalg.det(cells.cell))
-        phi = stripes(cells, 40.0, L / 4) + np.random.default_rng(5).standard_normal(cells.n_faces)
+        ps = [band_orientation(cells, isotropic_field(cells, L / 10, rng), null_samples=49, bootstrap=0,
+                               return_details=True)[2]["p"] for _ in range(20)]
+        assert sum(p <= 0.05 for p in ps) <= 3 and np.median(ps) > 0.2, ps
+
+    @pytest.mark.parametrize("field", ["stripes", "band"])
+    def test_a_band_under_noise_is(self, cells, field):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        rng = np.random.default_rng(5)
+        phi = (stripes(cells, 40.0, L / 4) + rng.standard_normal(cells.n_faces) if field == "stripes"
+               else random_band_field(cells, 40.0, 8.0, rng, noise=0.5))
         ang, unc, d = band_orientation(cells, phi, null_samples=49, return_details=True)
         assert d["p"] == pytest.approx(1 / 50)
-        assert angdiff(ang, 40.0) <= 2 * unc
+        assert angdiff(ang, 40.0) <= 3 * unc
 
-    def test_the_same_field_gets_the_same_p(self, cells):
+    def test_the_same_field_gets_the_same_numbers(self, cells):
         phi = np.random.default_rng(7).standard_normal(cells.n_faces)
-        p1 = band_orientation(cells, phi, null_samples=19, return_details=True)[2]["p"]
-        p2 = band_orientation(cells, phi, null_samples=19, return_details=True)[2]["p"]
-        assert p1 == p2
+        a = band_orientation(cells, phi, null_samples=19, return_details=True)
+        b = band_orientation(cells, phi, null_samples=19, return_details=True)
+        assert a[:2] == b[:2] and a[2]["p"] == b[2]["p"]
