@@ -189,8 +189,8 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, Interrupted):  # a stage with checkpoints wrote one, or had just finished
             print(f"interrupted: {exc}; re-run the same command to resume", file=sys.stderr)
         else:
-            print("interrupted: nothing of the stage that was running was written (the stages finished before it "
-                  "are kept); re-run the same command to go on", file=sys.stderr)
+            print("interrupted: the stage that was running was not completed (the stages finished before it are "
+                  "kept); re-run the same command to go on", file=sys.stderr)
         return 130
     except StageError as exc:
         print(f"error: {exc}", file=sys.stderr)

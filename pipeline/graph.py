@@ -229,12 +229,16 @@ class Graph:
                 self.log(f"[{name}] {state}: {why} -> copied from the shared cache")
                 continue
             self.log(f"[{name}] {state}: {why} -> running")
-            self._execute(name)
+            stop = self._execute(name)
             self._store_shared(name)
             ran = True
+            if stop:
+                raise Interrupted(f"Ctrl-C as [{name}] finished: it was written, the stages after it were not run")
         return ran
 
-    def _execute(self, name: str) -> None:
+    def _execute(self, name: str) -> bool:
+        """Run one stage and write its outputs; True if Ctrl-C came as a stage with checkpoints finished (its
+        outputs are written, and the run should stop)."""
         stage = self.stages[name]
         parts = self.key_parts(name)
         inputs: dict[str, xr.Dataset] = {}
@@ -275,8 +279,7 @@ class Graph:
         if ckpt is not None:
             ckpt.clear()
         self.log(f"[{name}] wrote {self.artefact_path(name)} in {wall:.1f} s")
-        if stop:
-            raise Interrupted(f"Ctrl-C as [{name}] finished: it was written, the stages after it were not run")
+        return stop
 
     def _remove_old_files(self, name: str, old_files: dict[str, str], new_files) -> None:
         """Remove the files the stage wrote for an earlier config (its last stamp lists them) that the new run did
@@ -294,8 +297,9 @@ class Graph:
 
     def _store_shared(self, name: str) -> None:
         entry = self._shared_entry(name)
-        if entry is None or (entry / "stamp.json").is_file():
-            return
+        if entry is None or ((entry / "stamp.json").is_file()
+                             and "files" in json.loads((entry / "stamp.json").read_text())):
+            return  # complete (an entry of an older version, whose stamp does not list its files, is replaced)
         atomic_write_bytes(entry / "artefact.nc", self.artefact_path(name).read_bytes())
         atomic_write_bytes(entry / "metrics.json", self.metrics_path(name).read_bytes())
         extra = self.extra_path(name)
@@ -308,16 +312,19 @@ class Graph:
         if entry is None or not (entry / "stamp.json").is_file():
             return False
         stamp = json.loads((entry / "stamp.json").read_text())
-        if sha256_file(entry / "artefact.nc") != stamp["sha256"]:
+        files = stamp.get("files")
+        if self.extra_path(name) is not None and files is None:
+            return False  # an entry from before stamps listed the files: which of its files are the stage's is unknown
+        if sha256_file(entry / "artefact.nc") != stamp["sha256"] or any(
+                not (entry / "extra" / rel).is_file() or sha256_file(entry / "extra" / rel) != h
+                for rel, h in (files or {}).items()):
             self.log(f"[{name}] shared cache entry {entry} is damaged; recomputing")
             return False
         old_files = (self._stamp(name) or {}).get("files", {})
         atomic_write_bytes(self.artefact_path(name), (entry / "artefact.nc").read_bytes())
-        self._remove_old_files(name, old_files, stamp.get("files", {}))
-        if (entry / "extra").is_dir():
-            for f in sorted((entry / "extra").rglob("*")):
-                if f.is_file():
-                    atomic_write_bytes(self.extra_path(name) / f.relative_to(entry / "extra"), f.read_bytes())
+        self._remove_old_files(name, old_files, files or {})
+        for rel in sorted(files or {}):  # the stage's own files only
+            atomic_write_bytes(self.extra_path(name) / rel, (entry / "extra" / rel).read_bytes())
         atomic_write_bytes(self.metrics_path(name), (entry / "metrics.json").read_bytes())
         atomic_write_bytes(self.stamp_path(name), (entry / "stamp.json").read_bytes())
         return True

@@ -122,7 +122,7 @@ class TestStageErrors:
         _, rest = proc.communicate(timeout=600)
         err = "".join(seen) + rest
         assert proc.returncode == 130, err
-        assert "interrupted: nothing of the stage that was running was written" in err
+        assert "interrupted: the stage that was running was not completed" in err
         assert "[consolidation]" not in err
         assert snapshot(results) == before
 

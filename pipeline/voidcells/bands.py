@@ -23,19 +23,21 @@ Method (fixed here, stated in the artefacts):
    of a finite periodic cell).  The standard error treats the field as one realisation of
    a random field, whose mode powers scatter about their means like exponential variables,
    independently but for the pair m, -m of a real field (one of each pair is kept): a
-   parametric bootstrap multiplies each mode's power by an Exp(1) variable, ``bootstrap``
+   parametric bootstrap multiplies each mode's power by a Gamma(2, 1/2) variable (mean 1,
+   variance 1/2: an observed power's square is twice its mean's on average), ``bootstrap``
    times, redoes steps 3 - 4 (peak, window and all) and takes the RMS deviation of the
-   angles (tests/voidcells/test_bands.py: 0.7 - 1.3 x the scatter over realisations of
-   band fields 8 - 40 deg wide).  The angular width of the peak is no uncertainty: it is
-   about window / sqrt(3) for any field, noise included.
+   angles: 0.9 - 1.3 x their scatter over realisations of band fields 8 and 25 deg wide
+   (four seeds of 25; tests/voidcells/test_bands.py).  The angular width of the peak is no
+   uncertainty: it is about window / sqrt(3) for any field, noise included.
 6. Significance (``null_samples`` > 0): the peak's contrast, the smoothed angular spectrum's
    maximum over its mean, against that of ``null_samples`` isotropic spectra with the same
-   radial profile: each mode's power drawn as the mean power of its shell of wave numbers
-   (width 2 pi / sqrt(det H)) times an Exp(1) variable, as an isotropic Gaussian field's
-   would scatter; p = (1 + number of draws with a contrast at least as high) /
-   (null_samples + 1).  Spatial correlation alone does not make a band: isotropic
-   correlated fields get p <= 0.05 in 0 - 8 % of realisations.  Both use a fixed seed, so
-   the same field gets the same numbers.
+   radial profile: each mode's power drawn as the profile's mean at its |k| (shell means
+   over shells 2 pi / sqrt(det H) wide, interpolated in log) times an Exp(1) variable, as
+   an isotropic Gaussian field's would scatter; p = (1 + number of draws with a contrast at
+   least as high) / (null_samples + 1).  Spatial correlation alone does not make a band:
+   isotropic fields correlated over a tenth of the cell get p <= 0.05 in 0 - 8 % of
+   realisations (square and sheared cells, three seeds of 25).  Both use fixed seeds (and
+   streams of their own), so the same field gets the same numbers.
 """
 from __future__ import annotations
 
@@ -130,9 +132,10 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     ang, width, kmean, contrast, smooth = est(w)
     if ang is None:
         raise ValueError("the field has no power in the selected wavelength range")
-    rng = np.random.default_rng(NULL_SEED)
-    # parametric bootstrap: each mode's power times an Exp(1) variable, the whole estimate redone
-    boot = [est(w * rng.exponential(size=w.size))[0] for _ in range(int(bootstrap))]
+    rng = np.random.default_rng([NULL_SEED, 0])
+    # parametric bootstrap, the whole estimate redone: each mode's power times a Gamma(2, 1/2) variable (mean 1,
+    # variance 1/2), since an observed power w of mean S has E[w^2] = 2 S^2, so w^2 / 2 is S^2 on average
+    boot = [est(w * rng.gamma(2.0, 0.5, size=w.size))[0] for _ in range(int(bootstrap))]
     boot = np.array([b for b in boot if b is not None])
     se = float(np.sqrt(np.mean(_wrap180(boot - ang) ** 2))) if boot.size else float("nan")
     dk = 2 * np.pi / np.sqrt(detH)
@@ -151,8 +154,8 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
             "grid_shape": tuple(n),
         }
         if null_samples > 0:
-            shell = np.floor(kw / dk).astype(np.int64)
-            details["p"] = _shell_null_p(w, shell, est, contrast, int(null_samples), rng)
+            details["p"] = _isotropic_p(w, kw, dk, est, contrast, int(null_samples),
+                                        np.random.default_rng([NULL_SEED, 1]))
         return ang, unc, details
     return ang, unc
 
@@ -201,11 +204,23 @@ class _Estimator:
 NULL_SEED = 20240611
 
 
-def _shell_null_p(w, shell, est, contrast, samples, rng):
-    """p of the contrast against ``samples`` isotropic spectra: each mode's power drawn as its shell's mean power
-    times an Exp(1) variable (module docstring, step 6)."""
-    mean = np.bincount(shell, weights=w) / np.maximum(np.bincount(shell), 1)
+def radial_profile(w, kw, dk):
+    """(modes,) the mean power an isotropic spectrum would give each mode: the shell means of w over shells of wave
+    number dk wide, interpolated in log against the shells' mean wave numbers at each mode's own |k| (the power may
+    change several times across one shell)."""
+    shell = np.floor(kw / dk).astype(np.int64)
+    count = np.bincount(shell)
+    full = count > 0
+    mean_w = np.bincount(shell, weights=w)[full] / count[full]
+    mean_k = np.bincount(shell, weights=kw)[full] / count[full]
+    return np.exp(np.interp(kw, mean_k, np.log(np.maximum(mean_w, np.finfo(float).tiny))))
+
+
+def _isotropic_p(w, kw, dk, est, contrast, samples, rng):
+    """p of the contrast against ``samples`` isotropic spectra: each mode's power drawn as the radial profile's
+    mean at its |k| (radial_profile) times an Exp(1) variable (module docstring, step 6)."""
+    mean = radial_profile(w, kw, dk)
     higher = 0
     for _ in range(samples):
-        higher += est.spectrum(mean[shell] * rng.exponential(size=w.size))[1] >= contrast
+        higher += est.spectrum(mean * rng.exponential(size=w.size))[1] >= contrast
     return (1 + higher) / (samples + 1)

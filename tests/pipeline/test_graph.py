@@ -184,18 +184,65 @@ class TestOutputs:
             Graph([Stage("b", "", (), ("a",), "x:y", ())], cfg)
 
 
+def shared_graphs(scene, tmp_path):
+    """A run of the scene with a shared cache, and other(name, **sections): a graph of another config on it."""
+    make, _ = scene
+    shared = tmp_path / "shared"
+    g1 = make()
+    g1.shared_cache = shared
+    run_all(g1)
+
+    def other(name, **sections):
+        return Graph(list(g1.stages.values()), build_config({"name": name, **sections}), tmp_path / "results",
+                     log=lambda m: None, shared_cache=shared)
+    return g1, other, shared
+
+
 class TestSharedCache:
     def test_a_second_config_reuses_stages_with_equal_keys(self, scene, tmp_path):
-        make, _ = scene
-        shared = tmp_path / "shared"
-        g1 = make()
-        g1.shared_cache = shared
-        run_all(g1)
+        g1, other, _ = shared_graphs(scene, tmp_path)
         CALLS.clear()
         # another results folder, only slip differs: a and c are copied, b recomputed
-        g2 = Graph(list(g1.stages.values()), build_config({"name": "t2", "slip": {"beta_deg": 30.0}}),
-                   tmp_path / "results", log=lambda m: None, shared_cache=shared)
+        g2 = other("t2", slip={"beta_deg": 30.0})
         run_all(g2)
         assert CALLS == ["b"]
         assert g2.artefact_path("a").read_bytes() == g1.artefact_path("a").read_bytes()
         assert all(g2.status(n)[0] == "fresh" for n in "abc")
+
+
+class TestSharedCacheFiles:
+    """The shared cache (sweeps) carries a stage's own extra files, checked, and nothing else."""
+
+    def test_only_the_stages_files_travel(self, scene, tmp_path):
+        g1, other, _ = shared_graphs(scene, tmp_path)
+        (g1.extra_path("b") / "notes.txt").write_text("the user's own")
+        g2 = other("t2")
+        CALLS.clear()
+        run_all(g2)
+        assert CALLS == []  # all three copied
+        assert sorted(p.name for p in g2.extra_path("b").iterdir()) == ["fig.txt"]
+        assert g2.status("b") == ("fresh", [])
+
+    def test_a_damaged_file_in_the_cache_is_recomputed_not_copied(self, scene, tmp_path):
+        g1, other, shared = shared_graphs(scene, tmp_path)
+        (entry,) = (shared / "b").iterdir()
+        (entry / "extra" / "fig.txt").write_bytes(b"damaged")
+        g2 = other("t2")
+        CALLS.clear()
+        run_all(g2)
+        assert CALLS == ["b"] and (g2.extra_path("b") / "fig.txt").read_bytes() == b"figure"
+
+    def test_an_entry_that_does_not_list_its_files_is_recomputed(self, scene, tmp_path):
+        g1, other, shared = shared_graphs(scene, tmp_path)
+        (entry,) = (shared / "b").iterdir()
+        stamp = json.loads((entry / "stamp.json").read_text())
+        del stamp["files"]  # as the entries of older versions
+        (entry / "stamp.json").write_text(json.dumps(stamp))
+        g2 = other("t2")
+        CALLS.clear()
+        run_all(g2)
+        assert CALLS == ["b"] and g2.status("b") == ("fresh", [])
+        assert "files" in json.loads((entry / "stamp.json").read_text())  # the entry is renewed
+        CALLS.clear()
+        run_all(other("t3"))
+        assert CALLS == []

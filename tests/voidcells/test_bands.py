@@ -136,7 +136,7 @@ class TestUncertainty:
             widths.append(d["peak_width_deg"])
         scatter = np.sqrt(np.mean(((np.asarray(angles) - 35.0 + 90) % 180 - 90) ** 2))
         ratio = scatter / np.sqrt(np.mean(np.square(errors)))
-        assert 0.6 < ratio < 1.5, (scatter, np.mean(errors))
+        assert 0.7 < ratio < 1.4, (scatter, np.mean(errors))
         if spread == 8.0:  # the old measure, the peak's width, is several times the scatter of a narrow band
             assert np.mean(widths) > 2 * scatter
 
@@ -147,14 +147,16 @@ class TestSignificance:
                                bootstrap=0, return_details=True)[2]["p"] for seed in range(10)]
         assert sum(p <= 0.05 for p in ps) <= 2 and np.median(ps) > 0.2, ps
 
-    def test_spatial_correlation_is_not_a_band(self, cells):
+    @pytest.mark.parametrize("sheared", [False, True])
+    def test_spatial_correlation_is_not_a_band(self, sheared):
         """Isotropic fields correlated over a tenth of the cell: smooth, so they beat shuffled values, but they
         have no direction (a null that shuffled the values among the cells gave p = 0.01 for all of them)."""
+        cells = _cells(sheared)
         rng = np.random.default_rng(3)
         L = np.sqrt(np.linalg.det(cells.cell))
         ps = [band_orientation(cells, isotropic_field(cells, L / 10, rng), null_samples=49, bootstrap=0,
                                return_details=True)[2]["p"] for _ in range(20)]
-        assert sum(p <= 0.05 for p in ps) <= 3 and np.median(ps) > 0.2, ps
+        assert sum(p <= 0.05 for p in ps) <= 2 and np.median(ps) > 0.2, ps
 
     @pytest.mark.parametrize("field", ["stripes", "band"])
     def test_a_band_under_noise_is(self, cells, field):
