@@ -72,8 +72,29 @@ def atomic_write_bytes(path: str | Path, data: bytes, fault_tag: str = "file") -
         raise
 
 
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
+def atomic_write_json(path: str | Path, obj: Any, *, strict: bool = False) -> None:
+    """obj as JSON; strict: NaN and infinities (which JSON has no literal for) are written as null, as metrics
+    files must be for other readers (a stamp keeps Python's NaN / Infinity: its config values are compared)."""
+    if strict:
+        text = json.dumps(_finite_or_none(obj), indent=2, sort_keys=True, default=_json_default, allow_nan=False)
+    else:
+        text = json.dumps(obj, indent=2, sort_keys=True, default=_json_default)
+    atomic_write_bytes(path, (text + "\n").encode())
+
+
+def _finite_or_none(o):
+    """o with every non-finite float (also numpy's, also in arrays) replaced by None, containers rebuilt."""
+    if isinstance(o, np.ndarray):
+        o = o.tolist()
+    elif isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float):
+        return o if np.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite_or_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_none(v) for v in o]
+    return o
 
 
 def _json_default(o):

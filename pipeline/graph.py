@@ -273,7 +273,7 @@ class Graph:
         self._remove_old_files(name, old_files, out.files)
         files = {rel: hashlib.sha256(data).hexdigest() for rel, data in sorted(out.files.items())}
         metrics = {**out.metrics, "wall_time_s": round(wall, 3)}
-        atomic_write_json(self.metrics_path(name), metrics)
+        atomic_write_json(self.metrics_path(name), metrics, strict=True)
         atomic_write_json(self.stamp_path(name), {"key": self.key_of(parts), "parts": parts, "sha256": digest,
                                                   "files": files})
         if ckpt is not None:

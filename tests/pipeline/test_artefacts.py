@@ -72,3 +72,19 @@ class TestRead:
     def test_missing_file(self, tmp_path):
         with pytest.raises(ArtefactError, match="missing"):
             read_artefact(tmp_path / "nope.nc")
+
+
+class TestMetricsJson:
+    def test_non_finite_numbers_are_written_as_null_and_the_file_is_strict_json(self, tmp_path):
+        import json
+
+        from pipeline.artefacts import atomic_write_json
+
+        p = tmp_path / "m.json"
+        atomic_write_json(p, {"p": float("nan"), "x": np.float64(np.inf), "v": np.array([1.5, np.nan]),
+                              "n": np.int64(3), "ok": 0.25, "nested": {"t": (-np.inf, 2.0)}}, strict=True)
+
+        def refuse(name):
+            raise ValueError(f"{name} in the file")
+        got = json.loads(p.read_text(), parse_constant=refuse)
+        assert got == {"p": None, "x": None, "v": [1.5, None], "n": 3, "ok": 0.25, "nested": {"t": [None, 2.0]}}
