@@ -166,7 +166,8 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds.attrs.update({"title": "slip fields in the void cells", "beta_deg": cfg.slip.beta_deg,
                      "normalisation": "|Dbar| = Frobenius norm of sym(dH H1^-1) over the same increment",
                      "left_mode": LEFT, "right_mode": RIGHT,
-                     "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair after the previous stage's"})
+                     "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair "
+                                  "after the previous stage's"})
     metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max()), **reference_angles(b),
                "stage_pairs_distinct": len(set(chosen)) == len(chosen), "stage_pair_warnings": len(problems)}
     for s_i, label in enumerate(("a_initial_loading", "b_peak", "c_softening")):
@@ -177,7 +178,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
             r = results[p][sense]
             metrics[f"{label}_{sense}_band_angle_deg"] = r["angle"]
             metrics[f"{label}_{sense}_band_angle_unc_deg"] = r["angle_unc"]
-            metrics[f"{label}_{sense}_band_p"] = r["angle_p"] if np.isfinite(r["angle_p"]) else None  # no test
+            metrics[f"{label}_{sense}_band_p"] = r["angle_p"]  # NaN without a test: null in the metrics file
             metrics[f"{label}_{sense}_mean"] = r["stats"]["mean"]
             metrics[f"{label}_{sense}_negative_area_fraction"] = r["stats"]["negative_area_fraction"]
             metrics[f"{label}_{sense}_top10_share"] = r["stats"]["top_share"]

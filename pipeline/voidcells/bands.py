@@ -204,7 +204,7 @@ class _Estimator:
 NULL_SEED = 20240611
 
 
-def radial_profile(w, kw, dk):
+def _radial_profile(w, kw, dk):
     """(modes,) the mean power an isotropic spectrum would give each mode: the shell means of w over shells of wave
     number dk wide, interpolated in log against the shells' mean wave numbers at each mode's own |k| (the power may
     change several times across one shell)."""
@@ -218,8 +218,8 @@ def radial_profile(w, kw, dk):
 
 def _isotropic_p(w, kw, dk, est, contrast, samples, rng):
     """p of the contrast against ``samples`` isotropic spectra: each mode's power drawn as the radial profile's
-    mean at its |k| (radial_profile) times an Exp(1) variable (module docstring, step 6)."""
-    mean = radial_profile(w, kw, dk)
+    mean at its |k| (_radial_profile) times an Exp(1) variable (module docstring, step 6)."""
+    mean = _radial_profile(w, kw, dk)
     higher = 0
     for _ in range(samples):
         higher += est.spectrum(mean * rng.exponential(size=w.size))[1] >= contrast
