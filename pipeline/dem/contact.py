@@ -223,7 +223,7 @@ def _pair_range(k0, k1, pi, pj, pS, s, v, w, r, inv_m, Hm, Hdot, spring, fpair, 
     _gather_pairs loads each pair's disc data (indirect loads: scalar code), _contact_law applies the law to
     the gathered rows (contiguous and branch-free, so the compiler turns it into vector instructions),
     _add_pairs adds the results up in key order. Every pair sees the same arithmetic as in one scalar loop over
-    the pairs, so results are bit-identical to it (measured faster: README)."""
+    the pairs, so results are bit-identical to it (measured faster: pipeline/bench/ENGINE.md)."""
     m00 = m01 = m10 = m11 = e_fr = e_vn = e_vt = 0.0
     bad = -1
     # flat views of the (n, 2) arrays, indexed 2 p and 2 p + 1: a shift instead of a multiply by a run-time
@@ -414,7 +414,7 @@ def _add_pairs(c0, n, pi, pj, dx, dy, rmin, fx, fy, efr, evn, evt, tc, ov, fnr, 
     without, none (a parallel build then stores what its force gather reads after this pass: _store_listed):
     they are read only after a block of steps (records, state, snapshots), so the step loop stores them on
     its last step (against storing every step, measured 5 % of the step at 4000 discs, 8 % at 64000 and
-    17 % at 256000, where the pair arrays are streamed from memory: README).
+    17 % at 256000, where the pair arrays are streamed from memory: pipeline/bench/ENGINE.md).
     Open pairs add exact zeros, which leave every sum as it was (all start from 0.0, so none is -0.0); a
     non-finite branch d (only a non-finite position gives one) makes M non-finite, open pair or not. fpair_,
     F_: flat views of fpair, F."""

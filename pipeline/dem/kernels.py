@@ -21,16 +21,17 @@ versions but the two most recently used), under a name that carries the feature 
 Which build a scene gets (Features.of_scene): friction, damping and the energy counters are compiled out
 when the law or the run does not use them, and its run-time switches are frozen (``switches`` False,
 contact.SWITCHES): has_friction and track are taken as the compiled friction and energy flags, so the step's
-kernels, the contact law's vector loop above all, have no run-time tests left (measured: README). The
-scene's build matches its law and track_energy by construction; a Features with frozen switches given as
-Simulation.specialise is checked against them. Features.minimal gives the smallest build with run-time
+kernels, the contact law's vector loop above all, have no run-time tests left (measured: README, "Leave out
+what a scene does not need"). The scene's build matches its law and track_energy by construction; a Features
+with frozen switches given as Simulation.specialise is checked against them. Features.minimal gives the smallest build with run-time
 switches.
 
 ``prefetch`` adds software prefetches to the pair loop (contact.PREFETCH, memory.py). They change no value,
 only how early memory is fetched: scenes from PREFETCH_MIN_PARTICLES discs on get them (measured when they came
 in: the step 14-15 % faster at 256000 discs, where the arrays are far beyond the caches; alike at 16000 and 64000;
 1-7 % slower at 4000, where everything is in L2 and a prefetch is only one more instruction; since they reach 128
-pairs ahead, RESULTS.md run T, the force pass 1.04 x at 4000 discs, 1.00 at 16000 and 0.99 at 64000; README).
+pairs ahead, RESULTS.md run T, the force pass 1.04 x at 4000 discs, 1.00 at 16000 and 0.99 at 64000;
+pipeline/bench/ENGINE.md).
 
 ``parallel`` picks numba ``parallel=True`` for the kernels with ``prange`` loops (else those loops are
 plain ranges: no parallel region is launched, which costs ~1 us with OpenMP and 100+ us with numba's

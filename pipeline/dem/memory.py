@@ -5,7 +5,7 @@ memory: the second disc of each pair lies anywhere in the arrays, and the core's
 the hardware to run far enough ahead on its own. A prefetch asks for the line early. It reads nothing into a
 register, writes nothing and never faults (whatever the address, also past an array's end), so it cannot change
 a result; it only costs an instruction, which is why kernels.Features turns it on for large scenes only
-(README, "Performance").
+(pipeline/bench/ENGINE.md).
 """
 import numpy as np
 from llvmlite import ir
@@ -54,7 +54,7 @@ def pack(arrays):
 
     Why: in a process that has allocated much before, or holds several scenes, an array's 4 kB pages can lie
     anywhere in physical memory, and pages that collide in the physically indexed L2 cost misses (a scaling run
-    measured its 16000-disc scene 20 - 30 % slower than in a process of its own; README, "Performance"). One
+    measured its 16000-disc scene 20 - 30 % slower than in a process of its own; pipeline/bench/ENGINE.md). One
     block on 2 MB pages is physically contiguous and needs one TLB entry per 2 MB. Nothing changed in a fresh
     process of one scene."""
     import mmap

@@ -10,7 +10,7 @@ of each of its pairs by -k (as i) or +k (as j), through the CSR table below (int
 T = S - img_j + img_i (the unwrapped shift) stays the same for a pair all its life. Histories given to
 ``allocate`` carry S for the positions they come with (Simulation converts contacts given for unwrapped
 positions on entry). The pair kernel reads one shift per pair instead of T and both discs' image counters
-(measured: README, "Performance"); the sum (s_j - s_i) + S is the same number, bit for bit, as
+(measured: pipeline/bench/ENGINE.md); the sum (s_j - s_i) + S is the same number, bit for bit, as
 (s_j - s_i) + (T + img_j - img_i) (small integers, exact).
 Pairs are kept sorted by the key (i, j, S) at each rebuild (equivalently (i, j, T): the two differ by a
 constant per (i, j)), so the order in which contact forces are summed is independent of when the list was
@@ -37,12 +37,12 @@ from .space import face_heights
 _SCRATCH = ("head", "nxt", "old_i", "old_j", "old_S", "old_sp")  # NeighbourList fields a rebuild sets before use
 _PAIR_FIELDS = ("i", "j", "S", "spring")  # (capacity, ...) arrays whose first n_pairs entries are the list
 # dtype of the pair indices i, j: the pair kernel streams them every step, and 32 bits (2^31 discs) halve those
-# 16 of its ~100 bytes per pair (measured: README, "Performance")
+# 16 of its ~100 bytes per pair (measured: pipeline/bench/ENGINE.md)
 PAIR_INT = np.int32
 # dtype of the image shifts S: 8 bits, 2 bytes per pair instead of 8 (the step 0.88 - 0.90 x at 64000 discs,
-# 0.86 x at 256000, the same at 4000: README); exact in the branch's float sum. A shift is at most ceil(cutoff / face
-# height) + 1 cells (a small cell's images) plus the wraps between rebuilds, and allocate refuses a cell that
-# could need more than SHIFT_MAX
+# 0.86 x at 256000, the same at 4000: pipeline/bench/ENGINE.md); exact in the branch's float sum. A shift is at
+# most ceil(cutoff / face height) + 1 cells (a small cell's images) plus the wraps between rebuilds, and allocate
+# refuses a cell that could need more than SHIFT_MAX
 SHIFT_INT = np.int8
 SHIFT_MAX = int(np.iinfo(SHIFT_INT).max)
 
@@ -267,7 +267,8 @@ def rebuild_due(m2, H, H_ref, skin, r_max):
 
 # The skin bound (integrate._run_block): rebuild_due needs every disc's displacement since the rebuild, a sweep
 # over s, img, s_ref and img_ref that costs about a tenth of a step; a bound from the discs' speeds proves on most
-# steps that no rebuild is due, and only the others measure (the same decisions, so the same results: README).
+# steps that no rebuild is due, and only the others measure (the same decisions, so the same results:
+# pipeline/bench/ENGINE.md).
 # Entries of the bound array: the measured displacement u0 (m) and the walk since (m), the range of H_00, H_11.
 B_U0, B_WALK, B_LO0, B_LO1, B_HI0, B_HI1 = range(6)
 N_BOUND = 6

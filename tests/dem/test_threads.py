@@ -4,6 +4,12 @@ thread scatters its own pairs into its own discs, and gathers in key order the d
 reach), so 1, 2 or more numba threads give bit-identical states (scenes large enough for several disc
 blocks)."""
 import contextlib
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -42,6 +48,47 @@ def test_one_and_two_threads_bit_identical(monkeypatch, friction):
     assert two.features().parallel and not one.features().parallel
     assert one.features().friction == (friction > 0)
     assert_same_state(one, two)
+
+
+def _digest(sim):
+    """sha256 of a Simulation's state and measures, array by array in name order (dtype, shape and bytes)."""
+    h = hashlib.sha256()
+    for part in (sim.state(), sim.measure()):
+        for k in sorted(part):
+            a = np.ascontiguousarray(part[k])
+            h.update(f"{k} {a.dtype.str} {a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
+# run in a process of its own on numba's workqueue layer: that layer need not run set t on thread t, so the split
+# stays equal there (balance.balances), and the results must still be the serial build's
+_WORKQUEUE_RUN = """
+import json, numba
+from pipeline.dem import balance, simulation
+from tests.dem import test_threads as T
+simulation.MIN_PARTICLES_PER_THREAD = 1
+one, two = T._run(1), T._run(2)
+print(json.dumps({"layer": numba.threading_layer(), "balances": balance.balances(), "parallel": two.features().parallel,
+                  "moves": two.split_moves, "one": T._digest(one), "two": T._digest(two)}))
+"""
+
+
+def test_workqueue_layer_bit_identical_to_this_process():
+    """numba's workqueue threading layer (the fallback where OpenMP is missing) gives the serial build's results at 1
+    and 2 threads, bit for bit, and the serial result of this process, whichever layer it runs: the thread count and
+    the layer change who adds what, never the order. The parallel build's split does not move there."""
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
+    proc = subprocess.run([sys.executable, "-c", _WORKQUEUE_RUN], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["layer"] == "workqueue" and got["parallel"]
+    assert not got["balances"] and got["moves"] == 0
+    here = _digest(_run(1))
+    assert got["one"] == here
+    assert got["two"] == here
 
 
 def _scene(name):
