@@ -46,7 +46,7 @@ consolidation:
   max_steps: 600000
   check_every: 1000
 biaxial:
-  inertial_number: 2.0e-4       # open: errors far below the seed spread and sigma11 held to 0.2 % (1.0 % at I = 1e-3); study accuracy
+  inertial_number: 2.0e-4       # open: errors far below the seed spread, sigma11 held to 0.2 % (1.0 % at I = 1e-3, 0.4 % at 4e-4: a factor 2 margin); study accuracy
   final_axial_strain: 0.25      # open: well into the critical state
   servo_gain: 0.1               # open: sigma11 RMS deviation 0.21 % (first 6 %: 0.02: 0.95 %; 0.05: 0.39 %), peak unchanged
   max_strain_rate_factor: 10.0

@@ -5,12 +5,14 @@ key hashes the config sections it reads, its inputs and its code, and a re-run i
 
 ``accuracy``: the biaxial test from one consolidated packing over a grid of inertial
 numbers and time steps, plus several packing seeds at the default setting.  Each run is
-compared with the most accurate run (lowest I, smallest dt): error in peak stress ratio,
-critical-state stress ratio, void ratio at 10 % strain, and the L2 distance of the whole
-stress-ratio curve; with its wall time.
+compared with the reference run (the slowest loading, I = 1e-4, at the configured dt): error in
+peak stress ratio, critical-state stress ratio, void ratio at 10 % strain, and the RMS distance
+of the whole stress-ratio curve; with its wall time and the sigma11 servo's RMS deviation.
 
-``stability``: a matrix of small, time-bounded scenes; each ends "stable" (with its
-energy closure and the largest overlap) or "stopped" (with the engine's message).
+``stability``: a matrix of small, time-bounded scenes; each ends "stable" (finite, and its
+energy balance closed within biaxial.energy_closure_tolerance), "energy balance open" (finite,
+but the stage's own check failed), "stopped" (with the engine's message) or "crashed" (an
+unexpected exception: a bug, reported in the table instead of losing the study).
 """
 from __future__ import annotations
 
@@ -28,12 +30,17 @@ from pipeline.artefacts import var
 from pipeline.config import ConfigError, PipelineConfig, build_config
 from pipeline.graph import StageOutput
 
-#: Accuracy grid: inertial numbers x time steps (as factors of the configured dt), plus the
-#: slowest rate at the configured dt alone (the reference: halving the default rate).
+#: Accuracy grid: inertial numbers x time steps (as factors of the configured dt; the configured
+#: inertial number joins the grid if it is not in it), plus the slowest rate at the configured dt
+#: alone (the reference: half the paper config's rate).
 INERTIAL_NUMBERS = (1e-2, 3e-3, 1e-3, 4e-4, 2e-4)
 DT_FACTORS = (0.5, 1.0, 1.5)
 EXTRA_RUNS = ((1e-4, 1.0),)
-SEEDS = (2, 3, 4)
+#: packing seeds of the seed runs at the default setting, the config's own seed left out
+SEED_CANDIDATES = (2, 3, 4, 5)
+N_SEEDS = 3
+#: axial strain at which void ratios are compared
+VOID_STRAIN = 0.10
 
 
 def _pool() -> ProcessPoolExecutor:
@@ -62,6 +69,37 @@ def _biaxial_run(args) -> dict:
             "void": ds.void_ratio.values, "metrics": out.metrics}
 
 
+def study_seeds(cfg: PipelineConfig) -> tuple[int, ...]:
+    """The N_SEEDS packing seeds of the seed runs: SEED_CANDIDATES without the config's own seed (a base seed among
+    them would repeat the base run and shrink the spread)."""
+    return tuple(s for s in SEED_CANDIDATES if s != cfg.scene.seed)[:N_SEEDS]
+
+
+def accuracy_grid(cfg: PipelineConfig) -> list[tuple[float, float]]:
+    """(inertial number, dt factor) of every grid run: INERTIAL_NUMBERS with the config's own inertial number,
+    times DT_FACTORS, then EXTRA_RUNS. Raises ConfigError (before any run) when the runs end before VOID_STRAIN."""
+    if cfg.biaxial.final_axial_strain < VOID_STRAIN:
+        raise ConfigError(f"biaxial.final_axial_strain = {cfg.biaxial.final_axial_strain:g}: the accuracy study "
+                          f"compares void ratios at {VOID_STRAIN:g} axial strain, so the runs must reach it (set "
+                          f"biaxial.final_axial_strain >= {VOID_STRAIN:g})")
+    rates = sorted(set(INERTIAL_NUMBERS) | {cfg.biaxial.inertial_number}, reverse=True)
+    return [(i, f) for i in rates for f in DT_FACTORS] + list(EXTRA_RUNS)
+
+
+def check_study(name: str, cfg: PipelineConfig) -> None:
+    """Raise ConfigError if study ``name`` (a stage name, e.g. "study_accuracy") cannot run on ``cfg``."""
+    if name == "study_accuracy":
+        accuracy_grid(cfg)
+
+
+def pairwise_rms(curves: np.ndarray) -> float:
+    """RMS over all pairs (a, b) of the RMS distance between curves a and b (curves: (runs, points)): the typical
+    distance between two single runs, which is what each run's curve error against the reference is."""
+    n = curves.shape[0]
+    d2 = [np.mean((curves[a] - curves[b]) ** 2) for a in range(n) for b in range(a + 1, n)]
+    return float(np.sqrt(np.mean(d2)))
+
+
 def _seed_run(args) -> dict:
     """Packing, consolidation and biaxial test for another seed (in a worker process)."""
     cfg_json, label = args
@@ -73,9 +111,10 @@ def _seed_run(args) -> dict:
 
 
 def curve_measures(eps, ratio, void, critical_from: float) -> dict:
+    """Peak and critical-state (mean from critical_from on) stress ratio, and the void ratio at VOID_STRAIN."""
     cs = eps >= critical_from
     return {"peak": float(np.max(ratio)), "critical": float(np.mean(ratio[cs])),
-            "void10": float(np.interp(0.10, eps, void))}
+            "void10": float(np.interp(VOID_STRAIN, eps, void))}
 
 
 def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
@@ -83,13 +122,14 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     cons = inputs["consolidation"]
     base_dt = cfg.integration.dt
     jobs, meta = [], []
-    for inertial, f in [(i, f) for i in INERTIAL_NUMBERS for f in DT_FACTORS] + list(EXTRA_RUNS):
+    seeds = study_seeds(cfg)
+    for inertial, f in accuracy_grid(cfg):
         v = _variant(cfg, biaxial__inertial_number=inertial, integration__dt=base_dt * f,
                      integration__allow_unstable_dt=True)
         jobs.append((v.model_dump_json(), cons, f"I={inertial:g} dt={base_dt * f:g}"))
         meta.append({"inertial_number": inertial, "dt": base_dt * f, "seed": cfg.scene.seed})
     seed_jobs = []
-    for seed in SEEDS:
+    for seed in seeds:
         v = _variant(cfg, scene__seed=seed)
         seed_jobs.append((v.model_dump_json(), f"seed={seed}"))
     with _pool() as pool:
@@ -99,7 +139,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
 
     crit_from = cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
     grid = np.linspace(0.0, cfg.biaxial.final_axial_strain, 501)
-    # the most accurate run: the slowest loading, then the smallest dt
+    # the reference: the slowest loading (EXTRA_RUNS: at the configured dt)
     ref_i = min(range(len(meta)), key=lambda k: (meta[k]["inertial_number"], meta[k]["dt"]))
     ref = runs[ref_i]
     ref_m = curve_measures(ref["eps"], ref["ratio"], ref["void"], crit_from)
@@ -107,7 +147,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
 
     rows = []
     for m, run in zip(meta + [{"inertial_number": cfg.biaxial.inertial_number, "dt": base_dt, "seed": s}
-                              for s in SEEDS], runs + seed_runs):
+                              for s in seeds], runs + seed_runs):
         cm = curve_measures(run["eps"], run["ratio"], run["void"], crit_from)
         curve = np.interp(grid, run["eps"], run["ratio"])
         rows.append({**m, "dt_over_dt_critical": m["dt"] / cfg.dt_critical, "wall_time_s": run["wall"],
@@ -118,23 +158,26 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                      "error_void10": abs(cm["void10"] - ref_m["void10"]),
                      "error_curve_l2": float(np.sqrt(np.mean((curve - ref_curve) ** 2))),
                      "energy_closure_residual": run["metrics"].get("energy_closure_residual", float("nan")),
+                     "sigma11_rms_deviation": run["metrics"].get("sigma11_rms_deviation", float("nan")),
                      "is_reference": run is ref, "is_seed_run": m["seed"] != cfg.scene.seed})
     table = pd.DataFrame(rows)
     default = table[(table.inertial_number == cfg.biaxial.inertial_number) & (table.dt == base_dt)]
     spread = {k: float(np.std(default[c].values, ddof=1)) for k, c in
               (("peak", "peak_stress_ratio"), ("critical", "critical_stress_ratio"),
                ("void10", "void_ratio_at_10pct"))}
-    # curve spread: RMS distance of each seed's curve from the mean seed curve
+    # curve spread: the RMS distance between two seeds' curves, comparable with a run's distance from the reference
     seed_curves = np.array([np.interp(grid, r["eps"], r["ratio"]) for r in
                             [runs[k] for k in range(len(meta)) if meta[k]["inertial_number"] == cfg.biaxial.inertial_number
                              and meta[k]["dt"] == base_dt] + seed_runs])
-    spread["curve_l2"] = float(np.sqrt(np.mean((seed_curves - seed_curves.mean(0)) ** 2)))
+    spread["curve_l2"] = pairwise_rms(seed_curves)
 
     ds = xr.Dataset({
         c: var(("run",), table[c].values, _UNITS.get(c, "1"), c.replace("_", " ")) for c in table.columns
     })
     for k, v in spread.items():
-        ds[f"seed_spread_{k}"] = var((), v, "1", f"standard deviation over seeds at the default setting: {k}")
+        what = ("RMS distance between two seeds' curves" if k == "curve_l2"
+                else "standard deviation over seeds")
+        ds[f"seed_spread_{k}"] = var((), v, "1", f"{what} at the default setting: {k}")
     ds.attrs.update({"title": "error against run time",
                      "reference": f"I={meta[ref_i]['inertial_number']:g}, dt={meta[ref_i]['dt']:g} s",
                      "note": "wall times depend on the machine and its load; compare ratios within one study"})
@@ -154,20 +197,28 @@ def _accuracy_figure(cfg, table: pd.DataFrame, spread: dict) -> dict[str, bytes]
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     grid = table[~table.is_seed_run & ~table.is_reference]
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
     for ax, (err, key, label) in zip(axes, (("error_peak", "peak", "peak stress ratio"),
                                             ("error_critical", "critical", "critical-state stress ratio"),
                                             ("error_curve_l2", "curve_l2", "stress-ratio curve (L2)"))):
+        # the floor of the log axis: a third of the smallest error or spread shown (an exact 0 sits on it)
+        positive = np.concatenate([grid[err].values[grid[err].values > 0], [spread[key]]])
+        floor = 0.3 * float(np.min(positive)) if np.all(np.isfinite(positive)) and positive.min() > 0 else 1e-6
         for dt, g in grid.groupby("dt"):
-            ax.loglog(g.wall_time_s, np.maximum(g[err], 1e-6), "o-", label=f"dt/dt_crit = {dt / cfg.dt_critical:.2f}")
+            ax.loglog(g.wall_time_s, np.maximum(g[err], floor), "o-", label=f"dt/dt_crit = {dt / cfg.dt_critical:.2f}")
             for _, r in g.iterrows():
-                ax.annotate(f"I={r.inertial_number:g}", (r.wall_time_s, max(r[err], 1e-6)), fontsize=6)
-        ax.axhspan(1e-6, spread[key], color="0.85", label="seed spread (1 sd)")
+                ax.annotate(f"I={r.inertial_number:g}", (r.wall_time_s, max(r[err], floor)), fontsize=6)
+        ax.axhspan(floor, spread[key], color="0.85",
+                   label="seed to seed (RMS distance)" if key == "curve_l2" else "seed spread (1 sd)")
+        ax.set_ylim(bottom=floor)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # minor labels overlap on a short range
         ax.set_xlabel("wall time of the biaxial run (s)")
         ax.set_ylabel(f"error in {label}")
         ax.legend(fontsize=7)
-    fig.suptitle("Error against run time (reference: lowest I, smallest dt)")
+    ref = table[table.is_reference].iloc[0]
+    fig.suptitle(f"Error against run time (reference: I = {ref['inertial_number']:g}, dt = {ref['dt']:g} s)")
     out = {}
     for fmt in ("png", "pdf"):
         buf = io.BytesIO()
@@ -190,7 +241,7 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
         cases.append((f"dt/dt_crit = {r}", {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True}))
     cases += [
         ("monodisperse (size ratio 1)", {"scene__d_min_ratio": 0.999, "scene__d_max_ratio": 1.001,
-                                         "scene__uniformity_coefficient": 1.0005}),
+                                         "scene__uniformity_coefficient": 1.0005, "dt_fraction": cfg.dt_ratio}),
         ("wide grading (size ratio 10)", {"scene__d_min_ratio": 2 / 11, "scene__d_max_ratio": 20 / 11,
                                           "scene__uniformity_coefficient": 1.8, "dt_fraction": cfg.dt_ratio}),
         ("mu = 0", {"contact__friction": 0.0}),
@@ -199,7 +250,7 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
                                "consolidation__local_damping": 0.0}),
         ("near-zero confinement", {"consolidation__confining_stress": 1e2, "packing__pressure": 1e1}),
         ("fast loading I = 0.3", {"biaxial__inertial_number": 0.3}),
-        ("initial overlaps 10 % d50", {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
+        ("confinement x 10 (large overlaps)", {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
     ]
     return [(name, {**small, **ov}) for name, ov in cases]
 
@@ -219,24 +270,44 @@ def _stability_case(args) -> dict:
     row = {"case": name, "dt_over_dt_critical": cfg.dt_ratio, "validator": "accepts" if cfg.dt_ratio <= cfg.integration.max_dt_fraction else "refuses"}
     try:
         pk = packing.compute(cfg, {}).dataset
-        cons = consolidation.compute(cfg, {"packing": pk}).dataset
-        out = biaxial.compute(cfg, {"consolidation": cons})
+        cons_out = consolidation.compute(cfg, {"packing": pk})
+        row["e0"] = cons_out.metrics["e0"]  # void ratio after consolidation (disc areas, overlaps not subtracted)
+        out = biaxial.compute(cfg, {"consolidation": cons_out.dataset})
         ds = out.dataset
         finite = all(np.all(np.isfinite(ds[v].values)) for v in ds.data_vars if ds[v].dtype.kind == "f")
-        row.update(outcome="stable" if finite else "NON-FINITE", message="",
+        row.update(outcome=stability_verdict(finite, out.metrics), message=_balance_message(out.metrics),
                    energy_closure=out.metrics.get("energy_closure_residual", float("nan")),
+                   energy_closure_worst=out.metrics.get("energy_closure_worst", float("nan")),
                    max_overlap_over_d50=float(np.max(ds.max_overlap.values)) / cfg.scene.d50,
-                   peak_stress_ratio=out.metrics["peak_stress_ratio"])
+                   peak_stress_ratio=out.metrics["peak_stress_ratio"], biaxial_steps=int(out.metrics["steps"]))
     except InstabilityError as exc:
         row.update(outcome="stopped", message=str(exc), energy_closure=float("nan"),
                    max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
     except (RuntimeError, TimeoutError, ConfigError, ValueError) as exc:
         row.update(outcome="stopped", message=f"{type(exc).__name__}: {exc}", energy_closure=float("nan"),
                    max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+    except Exception as exc:  # noqa: BLE001 - a bug in one case is this study's finding, not the end of the study
+        row.update(outcome="crashed", message=f"{type(exc).__name__}: {exc}", energy_closure=float("nan"),
+                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
     finally:
         signal.alarm(0)
     row["wall_time_s"] = time.perf_counter() - t0
     return row
+
+
+def stability_verdict(finite: bool, metrics: dict) -> str:
+    """A finished case's outcome: "NON-FINITE" if any float in its artefact is not finite, else "stable" if the
+    biaxial stage's energy balance closed (energy_balance_closed), else "energy balance open"."""
+    if not finite:
+        return "NON-FINITE"
+    return "stable" if metrics.get("energy_balance_closed", False) else "energy balance open"
+
+
+def _balance_message(metrics: dict) -> str:
+    if metrics.get("energy_balance_closed", False):
+        return ""
+    return (f"energy balance open from eps22 = {metrics.get('energy_balance_broken_at_axial_strain', float('nan')):.3g}"
+            f": worst residual {metrics.get('energy_closure_worst', float('nan')):.3g}")
 
 
 def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
@@ -265,18 +336,22 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                             "s" if c == "wall_time_s" else "1", c.replace("_", " ")) for c in table.columns})
     ds.attrs["title"] = "stability on stiff and extreme cases"
     csv = table.to_csv(index=False, float_format="%.4g").encode()
-    md = _markdown(table[["case", "dt_over_dt_critical", "validator", "outcome", "energy_closure",
-                          "max_overlap_over_d50", "message"]])
+    md = _markdown(table[["case", "dt_over_dt_critical", "validator", "outcome", "e0", "biaxial_steps", "energy_closure",
+                          "energy_closure_worst", "max_overlap_over_d50", "message"]])
     metrics = {"cases": len(table), "stable": int((table.outcome == "stable").sum()),
+               "energy_balance_open": int((table.outcome == "energy balance open").sum()),
                "stopped": int((table.outcome == "stopped").sum()),
-               "non_finite": int((table.outcome == "NON-FINITE").sum())}
+               "non_finite": int((table.outcome == "NON-FINITE").sum()),
+               "crashed": int((table.outcome == "crashed").sum())}
     return StageOutput(ds, metrics, {"stability.csv": csv, "stability.md": md.encode()})
 
 
 def _markdown(df: pd.DataFrame) -> str:
     def fmt(v):
         if isinstance(v, float):
-            return "" if math.isnan(v) else f"{v:.3g}"
+            if math.isnan(v):
+                return ""
+            return str(int(v)) if v.is_integer() else f"{v:.3g}"
         return str(v).replace("|", "/").replace("\n", " ")
     lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]

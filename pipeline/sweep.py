@@ -286,9 +286,13 @@ def load_sweep(path: str | Path) -> Sweep:
         variants.append(Variant(vname, values, overrides, cfg))
     if spec.figure.x is not None and spec.figure.x not in combos[0] and spec.figure.x not in spec.grid:
         raise ConfigError(f"{path}: figure.x {spec.figure.x!r} is not a varied key")
+    from stages import STAGES
+    stage_names = [s.name for s in STAGES]
     for m in spec.figure.metrics:
         if m.count(".") != 1:
             raise ConfigError(f"{path}: figure.metrics: {m!r} must be stage.metric")
+        if m.split(".")[0] not in stage_names:
+            raise ConfigError(f"{path}: figure.metrics: {m!r} names no stage (the stages: {', '.join(stage_names)})")
     plan(variants)
     return Sweep(path, spec, name, base, variants)
 
@@ -578,9 +582,15 @@ def write_summary(sweep: Sweep, outcomes: dict[str, dict[str, Any]], results: Pa
     buf = io.StringIO()
     ds.to_dataframe().to_csv(buf)
     atomic_write_bytes(folder / "summary.csv", buf.getvalue().encode())
+    unknown = [m for m in sweep.spec.figure.metrics if m not in ds]
+    if unknown:
+        _say(f"warning: figure.metrics {', '.join(unknown)}: no variant has such a metric "
+             f"(`python -m pipeline metrics` lists them); left out of the figure")
     png = summary_figure(sweep, ds)
     if png is not None:
         atomic_write_bytes(folder / "summary.png", png)
+    elif (folder / "summary.png").is_file():
+        (folder / "summary.png").unlink()  # an earlier run's figure would no longer match summary.nc
     _say(f"wrote {nc}, summary.csv" + (", summary.png" if png is not None else " (no figure: nothing numeric to plot)"))
     return nc
 

@@ -166,6 +166,8 @@ BAD = {
     "duplicate": ("base: {base}\nvariants: [{{scene.seed: 1}}, {{scene.seed: 1}}]\n", "are the same"),
     "duplicate spelt two ways": ("base: {base}\ngrid: {{integration.dt: [1e-7, 1.0e-7]}}\n", "give the same config"),
     "missing base": ("base: nowhere.yaml\ngrid: {{scene.seed: [1]}}\n", "not found"),
+    "figure metric of no stage": ("base: {base}\ngrid: {{contact.friction: [0.3, 0.5]}}\n"
+                                  "figure: {{metrics: [biaxal.peak_stress_ratio]}}\n", "names no stage"),
 }
 
 
@@ -267,3 +269,18 @@ def test_summary_takes_the_validated_values(tmp_path):
     assert [v.values["contact.kn"] for v in s.variants] == ["1e8", "2e8"]  # as YAML gives them
     ds = sweep.summary_dataset(s, {})
     assert ds["contact.kn"].dtype.kind == "f" and ds["contact.kn"].values.tolist() == [1e8, 2e8]
+
+
+def test_a_misspelt_metric_is_named_and_an_old_figure_removed(tmp_path, capsys):
+    """A figure metric that no variant has (a typo of the metric, the stage being right) is named in a warning, and
+    a summary.png of an earlier run does not survive beside a summary it no longer shows."""
+    f = tmp_path / "typo.yaml"
+    f.write_text(f"name: typo\nbase: {REPO / 'configs' / 'smoke.yaml'}\ngrid: {{contact.friction: [0.3, 0.5]}}\n"
+                 f"figure: {{metrics: [biaxial.peak_stres_ratio]}}\n")
+    s = sweep.load_sweep(f)
+    results = tmp_path / "results"
+    (results / "typo").mkdir(parents=True)
+    (results / "typo" / "summary.png").write_bytes(b"an earlier figure")
+    sweep.write_summary(s, {}, results)
+    assert "biaxial.peak_stres_ratio: no variant has such a metric" in capsys.readouterr().err
+    assert (results / "typo" / "summary.nc").is_file() and not (results / "typo" / "summary.png").exists()

@@ -72,6 +72,34 @@ class TestFigure5:
         assert len(culled["fig5_slip_fields.pdf"]) < len(full["fig5_slip_fields.pdf"])
 
 
+    def test_each_panel_shows_its_stage_and_sense_within_its_row_limit(self, smoke, monkeypatch):
+        """Panel (row, column) colours the void cells of its stage's snapshot pair with that sense's slip (every
+        face's value appears, at least at the central image, and no other), and its colour limit is the 98th
+        percentile of |slip| over the row's two panels, as taken here from slip.nc."""
+        cfg, d = smoke
+        made = []
+
+        class Recorder(figures.PolyCollection):
+            def __init__(self, polys, **kw):
+                made.append((len(polys), np.asarray(kw["array"]), kw["clim"]))
+                super().__init__(polys, **kw)
+        monkeypatch.setattr(figures, "PolyCollection", Recorder)
+        _, lims = figures.figure5(cfg, d["biaxial"], d["voidcells"], d["slip"])
+        slip, face0 = d["slip"], d["voidcells"].pair_face_offset.values
+        assert len(made) == 6
+        for row, p in enumerate(int(q) for q in slip.stage_pair.values):
+            lo, hi = face0[p], face0[p + 1]
+            both = np.concatenate([slip.phi_left.values[lo:hi], slip.phi_right.values[lo:hi]])
+            lim = np.quantile(np.abs(both), 0.98)
+            assert lims[row] == pytest.approx(lim, rel=1e-12)
+            for col, sense in enumerate(("left", "right")):
+                n, values, clim = made[2 * row + col]
+                phi = slip[f"phi_{sense}"].values[lo:hi]
+                assert n >= hi - lo and len(values) == n
+                np.testing.assert_array_equal(np.unique(values), np.unique(phi))
+                assert clim == pytest.approx((-lim, lim), rel=1e-12)
+
+
 class TestCompute:
     def test_same_inputs_same_bytes_and_the_plotted_data(self, smoke):
         cfg, d = smoke

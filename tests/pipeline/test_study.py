@@ -1,0 +1,140 @@
+"""The studies' arithmetic on runs whose answers are known: fake biaxial runs (curves with chosen offsets) stand
+in for the engine, so every error, spread and verdict can be checked exactly, in a fraction of a second."""
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import cli, study
+from pipeline.config import ConfigError, PipelineConfig, load_config
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "configs" / "paper.yaml"
+
+
+def _offset(inertial, dt_factor):
+    """The fake run's stress-ratio offset from the reference curve: 0 for the reference (I = 1e-4), else a value
+    that differs for every grid point."""
+    return 0.0 if inertial == 1e-4 else 1e-3 * (1 + 100 * inertial) * (2.0 + dt_factor)
+
+
+SEED_OFFSETS = {2: 0.03, 3: -0.02, 4: 0.05, 5: 0.07}
+SIGMA11 = 0.004
+
+
+def _curve(cfg, offset):
+    eps = np.linspace(0.0, cfg.biaxial.final_axial_strain, 401)
+    base = 1.0 + 1.5 * np.sin(np.pi * np.minimum(eps / 0.07, 0.5)) - 4.0 * np.maximum(eps - 0.035, 0.0)
+    return eps, base + offset, 0.16 + 0.5 * eps + offset / 10
+
+
+@pytest.fixture
+def fake_runs(monkeypatch):
+    """study._biaxial_run and _seed_run replaced by runs whose curves are the reference's plus a known offset;
+    the pool runs them in this process."""
+    def biaxial_run(args):
+        cfg_json, _, label = args
+        cfg = PipelineConfig.model_validate_json(cfg_json)
+        factor = cfg.integration.dt / 1e-6
+        off = _offset(cfg.biaxial.inertial_number, factor)
+        if cfg.scene.seed in SEED_OFFSETS and cfg.scene.seed != 1:
+            off = SEED_OFFSETS[cfg.scene.seed]
+        eps, ratio, void = _curve(cfg, off)
+        return {"label": label, "wall": 1.0 + factor, "eps": eps, "ratio": ratio, "void": void,
+                "metrics": {"energy_closure_residual": 1e-4, "sigma11_rms_deviation": SIGMA11}}
+
+    monkeypatch.setattr(study, "_biaxial_run", biaxial_run)
+    monkeypatch.setattr(study, "_seed_run", lambda args: biaxial_run((args[0], None, args[1])))
+    monkeypatch.setattr(study, "_pool", lambda: ThreadPoolExecutor(max_workers=1))
+
+
+class TestAccuracy:
+    def test_errors_are_the_known_offsets(self, fake_runs):
+        cfg = load_config(PAPER)
+        out = study.accuracy(cfg, {"consolidation": None})
+        ds = out.dataset
+        ref = ds.is_reference.values
+        assert ref.sum() == 1 and ds.inertial_number.values[ref][0] == 1e-4 and ds.dt.values[ref][0] == 1e-6
+        for k in range(ds.sizes["run"]):
+            if ds.is_seed_run.values[k]:
+                continue
+            off = _offset(ds.inertial_number.values[k], ds.dt.values[k] / 1e-6)
+            # a constant offset moves the peak, the critical mean and the curve's RMS distance by itself
+            for err in ("error_peak", "error_critical", "error_curve_l2"):
+                assert ds[err].values[k] == pytest.approx(off, rel=1e-9, abs=1e-12), err
+            assert ds.error_void10.values[k] == pytest.approx(off / 10, rel=1e-9, abs=1e-12)
+        np.testing.assert_array_equal(ds.sigma11_rms_deviation.values, SIGMA11)
+
+    def test_seed_spread_is_the_spread_of_the_offsets(self, fake_runs):
+        cfg = load_config(PAPER)
+        ds = study.accuracy(cfg, {"consolidation": None}).dataset
+        offs = [_offset(2e-4, 1.0)] + [SEED_OFFSETS[s] for s in (2, 3, 4)]  # the default run and three seeds
+        assert float(ds.seed_spread_peak) == pytest.approx(np.std(offs, ddof=1), rel=1e-9)
+        assert float(ds.seed_spread_void10) == pytest.approx(np.std(offs, ddof=1) / 10, rel=1e-9)
+        # constant offsets: the RMS distance of two curves is the difference of their offsets
+        pairs = [(a - b) ** 2 for i, a in enumerate(offs) for b in offs[i + 1:]]
+        assert float(ds.seed_spread_curve_l2) == pytest.approx(np.sqrt(np.mean(pairs)), rel=1e-9)
+
+    def test_writes_its_table_and_figure(self, fake_runs):
+        out = study.accuracy(load_config(PAPER), {"consolidation": None})
+        assert set(out.files) == {"accuracy.csv", "accuracy.png", "accuracy.pdf"}
+        header = out.files["accuracy.csv"].decode().splitlines()[0].split(",")
+        assert "sigma11_rms_deviation" in header and "error_curve_l2" in header
+        assert out.metrics["runs"] == 3 * len(study.INERTIAL_NUMBERS) + len(study.EXTRA_RUNS) + study.N_SEEDS
+
+    def test_a_configured_rate_off_the_grid_joins_it(self, fake_runs):
+        cfg = load_config(PAPER, ["biaxial.inertial_number=5e-4"])
+        assert (5e-4, 1.0) in study.accuracy_grid(cfg)
+        out = study.accuracy(cfg, {"consolidation": None})
+        assert out.metrics["default_error_peak"] == pytest.approx(_offset(5e-4, 1.0), rel=1e-9)
+
+    def test_seed_runs_leave_out_the_configs_own_seed(self):
+        assert study.study_seeds(load_config(PAPER)) == (2, 3, 4)
+        assert study.study_seeds(load_config(PAPER, ["scene.seed=3"])) == (2, 4, 5)
+
+    def test_runs_shorter_than_the_void_strain_are_refused_before_any_work(self, tmp_path, monkeypatch):
+        cfg = load_config(PAPER, ["biaxial.final_axial_strain=0.06"])
+        with pytest.raises(ConfigError, match="biaxial.final_axial_strain"):
+            study.accuracy_grid(cfg)
+        monkeypatch.chdir(ROOT)
+        rc = cli.main(["study", "accuracy", "--config", str(PAPER), "--set", "biaxial.final_axial_strain=0.06",
+                       "--results", str(tmp_path / "r")])
+        assert rc == 2
+        assert not any((tmp_path / "r").rglob("*.nc"))  # no stage ran
+
+
+def test_pairwise_rms_against_brute_force():
+    rng = np.random.default_rng(4)
+    curves = rng.normal(size=(5, 30))
+    brute = [np.sqrt(np.mean((curves[a] - curves[b]) ** 2)) for a in range(5) for b in range(5) if a < b]
+    assert study.pairwise_rms(curves) == pytest.approx(np.sqrt(np.mean(np.square(brute))), rel=1e-12)
+
+
+class TestStability:
+    def test_verdicts(self):
+        assert study.stability_verdict(False, {"energy_balance_closed": True}) == "NON-FINITE"
+        assert study.stability_verdict(True, {"energy_balance_closed": True}) == "stable"
+        assert study.stability_verdict(True, {"energy_balance_closed": False}) == "energy balance open"
+        assert study.stability_verdict(True, {}) == "energy balance open"  # no check, no claim
+
+    def test_an_unexpected_exception_is_a_crashed_row(self, monkeypatch):
+        from stages import packing
+
+        def broken(cfg, inputs):
+            raise KeyError("boom")
+        monkeypatch.setattr(packing, "compute", broken)
+        cfg = load_config(PAPER)
+        row = study._stability_case((cfg.model_dump_json(), "broken case", 30))
+        assert row["outcome"] == "crashed" and row["message"].startswith("KeyError")
+
+    def test_grading_cases_keep_the_configured_dt_ratio(self):
+        cfg = load_config(PAPER)
+        cases = dict(study.stability_cases(cfg))
+        for name in ("monodisperse (size ratio 1)", "wide grading (size ratio 10)"):
+            assert cases[name]["dt_fraction"] == cfg.dt_ratio
+
+    def test_markdown_writes_whole_numbers_whole(self):
+        import pandas as pd
+        md = study._markdown(pd.DataFrame({"steps": [2066.0, float("nan")], "x": [0.4172, 1.0]}))
+        assert "| 2066 | 0.417 |" in md and "|  | 1 |" in md
