@@ -83,7 +83,13 @@ def accuracy_grid(cfg: PipelineConfig) -> list[tuple[float, float]]:
                           f"compares void ratios at {VOID_STRAIN:g} axial strain, so the runs must reach it (set "
                           f"biaxial.final_axial_strain >= {VOID_STRAIN:g})")
     rates = sorted(set(INERTIAL_NUMBERS) | {cfg.biaxial.inertial_number}, reverse=True)
-    return [(i, f) for i in rates for f in DT_FACTORS] + list(EXTRA_RUNS)
+    grid = [(i, f) for i in rates for f in DT_FACTORS]
+    return grid + [run for run in EXTRA_RUNS if run not in grid]  # a configured I = 1e-4 is already there
+
+
+def reference_run(grid: list[tuple[float, float]]) -> int:
+    """Index in ``grid`` of the reference: the slowest loading at the configured dt (factor 1)."""
+    return min((k for k, (_, f) in enumerate(grid) if f == 1.0), key=lambda k: grid[k][0])
 
 
 def check_study(name: str, cfg: PipelineConfig) -> None:
@@ -123,7 +129,8 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     base_dt = cfg.integration.dt
     jobs, meta = [], []
     seeds = study_seeds(cfg)
-    for inertial, f in accuracy_grid(cfg):
+    grid_runs = accuracy_grid(cfg)
+    for inertial, f in grid_runs:
         v = _variant(cfg, biaxial__inertial_number=inertial, integration__dt=base_dt * f,
                      integration__allow_unstable_dt=True)
         jobs.append((v.model_dump_json(), cons, f"I={inertial:g} dt={base_dt * f:g}"))
@@ -139,8 +146,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
 
     crit_from = cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
     grid = np.linspace(0.0, cfg.biaxial.final_axial_strain, 501)
-    # the reference: the slowest loading (EXTRA_RUNS: at the configured dt)
-    ref_i = min(range(len(meta)), key=lambda k: (meta[k]["inertial_number"], meta[k]["dt"]))
+    ref_i = reference_run(grid_runs)
     ref = runs[ref_i]
     ref_m = curve_measures(ref["eps"], ref["ratio"], ref["void"], crit_from)
     ref_curve = np.interp(grid, ref["eps"], ref["ratio"])
@@ -275,9 +281,10 @@ def _stability_case(args) -> dict:
         out = biaxial.compute(cfg, {"consolidation": cons_out.dataset})
         ds = out.dataset
         finite = all(np.all(np.isfinite(ds[v].values)) for v in ds.data_vars if ds[v].dtype.kind == "f")
-        row.update(outcome=stability_verdict(finite, out.metrics), message=_balance_message(out.metrics),
-                   energy_closure=out.metrics.get("energy_closure_residual", float("nan")),
-                   energy_closure_worst=out.metrics.get("energy_closure_worst", float("nan")),
+        verdict = stability_verdict(finite, out.metrics)
+        row.update(outcome=verdict, message=_balance_message(verdict, out.metrics),
+                   energy_closure=_metric(out.metrics, "energy_closure_residual"),
+                   energy_closure_worst=_metric(out.metrics, "energy_closure_worst"),
                    max_overlap_over_d50=float(np.max(ds.max_overlap.values)) / cfg.scene.d50,
                    peak_stress_ratio=out.metrics["peak_stress_ratio"], biaxial_steps=int(out.metrics["steps"]))
     except InstabilityError as exc:
@@ -296,18 +303,28 @@ def _stability_case(args) -> dict:
 
 
 def stability_verdict(finite: bool, metrics: dict) -> str:
-    """A finished case's outcome: "NON-FINITE" if any float in its artefact is not finite, else "stable" if the
-    biaxial stage's energy balance closed (energy_balance_closed), else "energy balance open"."""
+    """A finished case's outcome: "NON-FINITE" if any float in its artefact is not finite; else, where the biaxial
+    stage checked its energy balance (energy_balance_closed, absent with integration.track_energy false), "stable"
+    if it closed and "energy balance open" if not; else "finished (no energy check)"."""
     if not finite:
         return "NON-FINITE"
-    return "stable" if metrics.get("energy_balance_closed", False) else "energy balance open"
+    if "energy_balance_closed" not in metrics:
+        return "finished (no energy check)"
+    return "stable" if metrics["energy_balance_closed"] else "energy balance open"
 
 
-def _balance_message(metrics: dict) -> str:
-    if metrics.get("energy_balance_closed", False):
+def _balance_message(verdict: str, metrics: dict) -> str:
+    """The table's message for a finished case: where and how far an open energy balance broke."""
+    if verdict != "energy balance open":
         return ""
-    return (f"energy balance open from eps22 = {metrics.get('energy_balance_broken_at_axial_strain', float('nan')):.3g}"
-            f": worst residual {metrics.get('energy_closure_worst', float('nan')):.3g}")
+    return (f"energy balance open from eps22 = {_metric(metrics, 'energy_balance_broken_at_axial_strain'):.3g}: "
+            f"worst residual {_metric(metrics, 'energy_closure_worst'):.3g}")
+
+
+def _metric(metrics: dict, key: str) -> float:
+    """metrics[key] as a float; absent or None (e.g. no record beyond the tolerance) reads as NaN."""
+    x = metrics.get(key)
+    return float("nan") if x is None else float(x)
 
 
 def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
@@ -336,8 +353,9 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                             "s" if c == "wall_time_s" else "1", c.replace("_", " ")) for c in table.columns})
     ds.attrs["title"] = "stability on stiff and extreme cases"
     csv = table.to_csv(index=False, float_format="%.4g").encode()
-    md = _markdown(table[["case", "dt_over_dt_critical", "validator", "outcome", "e0", "biaxial_steps", "energy_closure",
-                          "energy_closure_worst", "max_overlap_over_d50", "message"]])
+    shown = ["case", "dt_over_dt_critical", "validator", "outcome", "e0", "biaxial_steps", "energy_closure",
+             "energy_closure_worst", "max_overlap_over_d50", "message"]
+    md = _markdown(table[[c for c in shown if c in table]])  # a column no case reached is left out
     metrics = {"cases": len(table), "stable": int((table.outcome == "stable").sum()),
                "energy_balance_open": int((table.outcome == "energy balance open").sum()),
                "stopped": int((table.outcome == "stopped").sum()),
@@ -351,7 +369,7 @@ def _markdown(df: pd.DataFrame) -> str:
         if isinstance(v, float):
             if math.isnan(v):
                 return ""
-            return str(int(v)) if v.is_integer() else f"{v:.3g}"
+            return str(int(v)) if v.is_integer() and abs(v) < 1e6 else f"{v:.3g}"
         return str(v).replace("|", "/").replace("\n", " ")
     lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
     lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]

@@ -20,7 +20,11 @@ def _offset(inertial, dt_factor):
 
 
 SEED_OFFSETS = {2: 0.03, 3: -0.02, 4: 0.05, 5: 0.07}
-SIGMA11 = 0.004
+
+
+def _sigma11(inertial, dt_factor):
+    """The fake servo deviation: a different value for every grid point."""
+    return 10 * inertial * dt_factor
 
 
 def _curve(cfg, offset):
@@ -42,7 +46,8 @@ def fake_runs(monkeypatch):
             off = SEED_OFFSETS[cfg.scene.seed]
         eps, ratio, void = _curve(cfg, off)
         return {"label": label, "wall": 1.0 + factor, "eps": eps, "ratio": ratio, "void": void,
-                "metrics": {"energy_closure_residual": 1e-4, "sigma11_rms_deviation": SIGMA11}}
+                "metrics": {"energy_closure_residual": 1e-4,
+                            "sigma11_rms_deviation": _sigma11(cfg.biaxial.inertial_number, factor)}}
 
     monkeypatch.setattr(study, "_biaxial_run", biaxial_run)
     monkeypatch.setattr(study, "_seed_run", lambda args: biaxial_run((args[0], None, args[1])))
@@ -64,7 +69,8 @@ class TestAccuracy:
             for err in ("error_peak", "error_critical", "error_curve_l2"):
                 assert ds[err].values[k] == pytest.approx(off, rel=1e-9, abs=1e-12), err
             assert ds.error_void10.values[k] == pytest.approx(off / 10, rel=1e-9, abs=1e-12)
-        np.testing.assert_array_equal(ds.sigma11_rms_deviation.values, SIGMA11)
+        expected = [_sigma11(i, dt / 1e-6) for i, dt in zip(ds.inertial_number.values, ds.dt.values)]
+        np.testing.assert_allclose(ds.sigma11_rms_deviation.values, expected, rtol=1e-12)
 
     def test_seed_spread_is_the_spread_of_the_offsets(self, fake_runs):
         cfg = load_config(PAPER)
@@ -88,6 +94,13 @@ class TestAccuracy:
         assert (5e-4, 1.0) in study.accuracy_grid(cfg)
         out = study.accuracy(cfg, {"consolidation": None})
         assert out.metrics["default_error_peak"] == pytest.approx(_offset(5e-4, 1.0), rel=1e-9)
+
+    def test_a_configured_rate_of_the_reference_is_run_once_and_stays_the_reference(self):
+        grid = study.accuracy_grid(load_config(PAPER, ["biaxial.inertial_number=1e-4"]))
+        assert len(grid) == len(set(grid)) == 3 * (len(study.INERTIAL_NUMBERS) + 1)
+        assert grid[study.reference_run(grid)] == (1e-4, 1.0)
+        slower = study.accuracy_grid(load_config(PAPER, ["biaxial.inertial_number=5e-5"]))
+        assert slower[study.reference_run(slower)] == (5e-5, 1.0)  # the slowest loading, at the configured dt
 
     def test_seed_runs_leave_out_the_configs_own_seed(self):
         assert study.study_seeds(load_config(PAPER)) == (2, 3, 4)
@@ -116,7 +129,15 @@ class TestStability:
         assert study.stability_verdict(False, {"energy_balance_closed": True}) == "NON-FINITE"
         assert study.stability_verdict(True, {"energy_balance_closed": True}) == "stable"
         assert study.stability_verdict(True, {"energy_balance_closed": False}) == "energy balance open"
-        assert study.stability_verdict(True, {}) == "energy balance open"  # no check, no claim
+        assert study.stability_verdict(True, {}) == "finished (no energy check)"  # track_energy false: no claim
+
+    def test_open_balance_message_reads_none_as_nan(self):
+        # a NaN closure leaves energy_balance_broken_at_axial_strain None (stages.biaxial.energy_balance_metrics)
+        m = {"energy_balance_closed": False, "energy_balance_broken_at_axial_strain": None,
+             "energy_closure_worst": None}
+        assert study._balance_message("energy balance open", m) == \
+            "energy balance open from eps22 = nan: worst residual nan"
+        assert study._balance_message("stable", {"energy_balance_closed": True}) == ""
 
     def test_an_unexpected_exception_is_a_crashed_row(self, monkeypatch):
         from stages import packing
@@ -128,13 +149,25 @@ class TestStability:
         row = study._stability_case((cfg.model_dump_json(), "broken case", 30))
         assert row["outcome"] == "crashed" and row["message"].startswith("KeyError")
 
-    def test_grading_cases_keep_the_configured_dt_ratio(self):
+    def test_grading_cases_run_at_the_configured_dt_ratio(self, monkeypatch):
+        """The configs stability() hands to its cases: the two gradings (other smallest discs, so another
+        dt_crit) at the paper config's dt / dt_crit, a dt case at its own ratio."""
         cfg = load_config(PAPER)
-        cases = dict(study.stability_cases(cfg))
+        seen = {}
+
+        def case(args):
+            cfg_json, name, _ = args
+            seen[name] = PipelineConfig.model_validate_json(cfg_json)
+            return {"case": name, "outcome": "stable", "message": ""}
+        monkeypatch.setattr(study, "_stability_case", case)
+        monkeypatch.setattr(study, "_pool", lambda: ThreadPoolExecutor(max_workers=1))
+        study.stability(cfg, {})
         for name in ("monodisperse (size ratio 1)", "wide grading (size ratio 10)"):
-            assert cases[name]["dt_fraction"] == cfg.dt_ratio
+            assert seen[name].dt_ratio == pytest.approx(cfg.dt_ratio, rel=1e-12), name
+            assert seen[name].dt_critical != cfg.dt_critical
+        assert seen["dt/dt_crit = 1.2"].dt_ratio == pytest.approx(1.2, rel=1e-12)
 
     def test_markdown_writes_whole_numbers_whole(self):
         import pandas as pd
-        md = study._markdown(pd.DataFrame({"steps": [2066.0, float("nan")], "x": [0.4172, 1.0]}))
-        assert "| 2066 | 0.417 |" in md and "|  | 1 |" in md
+        md = study._markdown(pd.DataFrame({"steps": [2066.0, float("nan")], "x": [0.4172, 1.0], "p": [2.5e6, 3e6]}))
+        assert "| 2066 | 0.417 | 2.5e+06 |" in md and "|  | 1 | 3e+06 |" in md

@@ -276,11 +276,13 @@ def test_a_misspelt_metric_is_named_and_an_old_figure_removed(tmp_path, capsys):
     a summary.png of an earlier run does not survive beside a summary it no longer shows."""
     f = tmp_path / "typo.yaml"
     f.write_text(f"name: typo\nbase: {REPO / 'configs' / 'smoke.yaml'}\ngrid: {{contact.friction: [0.3, 0.5]}}\n"
-                 f"figure: {{metrics: [biaxial.peak_stres_ratio]}}\n")
+                 f"figure: {{metrics: [biaxial.peak_stres_ratio, biaxial.peak_stress_ratio]}}\n")
     s = sweep.load_sweep(f)
     results = tmp_path / "results"
-    (results / "typo").mkdir(parents=True)
-    (results / "typo" / "summary.png").write_bytes(b"an earlier figure")
-    sweep.write_summary(s, {}, results)
-    assert "biaxial.peak_stres_ratio: no variant has such a metric" in capsys.readouterr().err
-    assert (results / "typo" / "summary.nc").is_file() and not (results / "typo" / "summary.png").exists()
+    ok = {v.name: {"metrics": {"biaxial": {"peak_stress_ratio": 2.5 + k}}} for k, v in enumerate(s.variants)}
+    sweep.write_summary(s, ok, results)
+    err = capsys.readouterr().err
+    assert "figure.metrics biaxial.peak_stres_ratio: no variant has such a metric" in err  # only the misspelt one
+    assert (results / "typo" / "summary.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    sweep.write_summary(s, {}, results)  # every variant failed: nothing to plot
+    assert not (results / "typo" / "summary.png").exists() and (results / "typo" / "summary.nc").is_file()
