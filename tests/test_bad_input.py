@@ -121,7 +121,10 @@ class TestStageErrors:
         proc.send_signal(signal.SIGINT)
         _, rest = proc.communicate(timeout=600)
         err = "".join(seen) + rest
-        assert proc.returncode == 130, err
+        # a child inherits its parent's blocked signals and ignored dispositions: say what they were if it fails
+        parent = (f"test process: SIGINT handler {signal.getsignal(signal.SIGINT)!r}, blocked signals "
+                  f"{sorted(signal.pthread_sigmask(signal.SIG_BLOCK, []))}")
+        assert proc.returncode == 130, parent + "\n" + err
         assert "interrupted: the stage that was running was not completed" in err
         assert "[consolidation]" not in err
         assert snapshot(results) == before
