@@ -166,6 +166,8 @@ BAD = {
     "duplicate": ("base: {base}\nvariants: [{{scene.seed: 1}}, {{scene.seed: 1}}]\n", "are the same"),
     "duplicate spelt two ways": ("base: {base}\ngrid: {{integration.dt: [1e-7, 1.0e-7]}}\n", "give the same config"),
     "missing base": ("base: nowhere.yaml\ngrid: {{scene.seed: [1]}}\n", "not found"),
+    "one folder name for two variants": ("base: {base}\nvariants: [{{figures.formats: [png, pdf]}}, "
+                                         "{{figures.formats: [png_pdf]}}]\n", "differ but get the same folder name"),
     "figure metric of no stage": ("base: {base}\ngrid: {{contact.friction: [0.3, 0.5]}}\n"
                                   "figure: {{metrics: [biaxal.peak_stress_ratio]}}\n", "names no stage"),
 }
