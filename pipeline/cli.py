@@ -84,10 +84,6 @@ def _graph(args, with_studies: bool = False):
 def _cmd_run(args, targets: list[str], with_studies: bool = False) -> int:
     from pipeline.lock import folder_lock
     graph = _graph(args, with_studies)
-    if with_studies:
-        from pipeline.study import check_study
-        for t in targets:
-            check_study(t, graph.config)  # a study's own limits on the config, before any stage runs
     with folder_lock(graph.folder):
         for t in targets:
             graph.run(t, force=getattr(args, "force", False))

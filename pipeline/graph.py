@@ -62,6 +62,7 @@ class Stage:
     code: tuple[str, ...]             # repo-relative files or folders (all *.py inside)
     extra_folder: str | None = None   # e.g. "figures": files returned by compute land here
     exclude: tuple[str, ...] = ()     # "section.field" entries of its sections that it never reads
+    check: str | None = None          # "module:function"(config): raises ConfigError if the stage cannot run on it
 
     def config_sections(self, config: PipelineConfig) -> dict[str, Any]:
         """The config this stage reads: its sections, less the excluded fields."""
@@ -75,6 +76,12 @@ class Stage:
     def load_compute(self) -> Callable[..., StageOutput]:
         module, func = self.compute.split(":")
         return getattr(importlib.import_module(module), func)
+
+    def check_config(self, config: PipelineConfig) -> None:
+        """The stage's own limits on the config (``check``), if it declares any."""
+        if self.check is not None:
+            module, func = self.check.split(":")
+            getattr(importlib.import_module(module), func)(config)
 
 
 def code_files(stage: Stage) -> list[Path]:
@@ -219,6 +226,8 @@ class Graph:
     def run(self, target: str, force: bool = False) -> bool:
         """Make ``target`` fresh; returns True if anything was recomputed."""
         ran = False
+        for name in self.needed(target):  # every stage's own limits first, before any of them runs
+            self.stages[name].check_config(self.config)
         for name in self.needed(target):
             state, reasons = self.status(name)
             if state == "fresh" and not (force and name == target):

@@ -77,7 +77,8 @@ def study_seeds(cfg: PipelineConfig) -> tuple[int, ...]:
 
 def accuracy_grid(cfg: PipelineConfig) -> list[tuple[float, float]]:
     """(inertial number, dt factor) of every grid run: INERTIAL_NUMBERS with the config's own inertial number,
-    times DT_FACTORS, then EXTRA_RUNS. Raises ConfigError (before any run) when the runs end before VOID_STRAIN."""
+    times DT_FACTORS, then EXTRA_RUNS. Raises ConfigError when the runs end before VOID_STRAIN (the study's
+    declared check: Graph.run calls it before any stage runs)."""
     if cfg.biaxial.final_axial_strain < VOID_STRAIN:
         raise ConfigError(f"biaxial.final_axial_strain = {cfg.biaxial.final_axial_strain:g}: the accuracy study "
                           f"compares void ratios at {VOID_STRAIN:g} axial strain, so the runs must reach it (set "
@@ -90,12 +91,6 @@ def accuracy_grid(cfg: PipelineConfig) -> list[tuple[float, float]]:
 def reference_run(grid: list[tuple[float, float]]) -> int:
     """Index in ``grid`` of the reference: the slowest loading at the configured dt (factor 1)."""
     return min((k for k, (_, f) in enumerate(grid) if f == 1.0), key=lambda k: grid[k][0])
-
-
-def check_study(name: str, cfg: PipelineConfig) -> None:
-    """Raise ConfigError if study ``name`` (a stage name, e.g. "study_accuracy") cannot run on ``cfg``."""
-    if name == "study_accuracy":
-        accuracy_grid(cfg)
 
 
 def pairwise_rms(curves: np.ndarray) -> float:
@@ -256,7 +251,8 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
                                "consolidation__local_damping": 0.0}),
         ("near-zero confinement", {"consolidation__confining_stress": 1e2, "packing__pressure": 1e1}),
         ("fast loading I = 0.3", {"biaxial__inertial_number": 0.3}),
-        ("confinement x 10 (large overlaps)", {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
+        ("confinement x 10 (large overlaps)",
+         {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
     ]
     return [(name, {**small, **ov}) for name, ov in cases]
 
@@ -288,14 +284,11 @@ def _stability_case(args) -> dict:
                    max_overlap_over_d50=float(np.max(ds.max_overlap.values)) / cfg.scene.d50,
                    peak_stress_ratio=out.metrics["peak_stress_ratio"], biaxial_steps=int(out.metrics["steps"]))
     except InstabilityError as exc:
-        row.update(outcome="stopped", message=str(exc), energy_closure=float("nan"),
-                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+        row.update(_not_finished("stopped", str(exc)))
     except (RuntimeError, TimeoutError, ConfigError, ValueError) as exc:
-        row.update(outcome="stopped", message=f"{type(exc).__name__}: {exc}", energy_closure=float("nan"),
-                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+        row.update(_not_finished("stopped", f"{type(exc).__name__}: {exc}"))
     except Exception as exc:  # noqa: BLE001 - a bug in one case is this study's finding, not the end of the study
-        row.update(outcome="crashed", message=f"{type(exc).__name__}: {exc}", energy_closure=float("nan"),
-                   max_overlap_over_d50=float("nan"), peak_stress_ratio=float("nan"))
+        row.update(_not_finished("crashed", f"{type(exc).__name__}: {exc}"))
     finally:
         signal.alarm(0)
     row["wall_time_s"] = time.perf_counter() - t0
@@ -325,6 +318,12 @@ def _metric(metrics: dict, key: str) -> float:
     """metrics[key] as a float; absent or None (e.g. no record beyond the tolerance) reads as NaN."""
     x = metrics.get(key)
     return float("nan") if x is None else float(x)
+
+
+def _not_finished(outcome: str, message: str) -> dict:
+    """The row entries of a case that stopped or crashed: its outcome and message, no measures."""
+    return {"outcome": outcome, "message": message, "energy_closure": float("nan"),
+            "max_overlap_over_d50": float("nan"), "peak_stress_ratio": float("nan")}
 
 
 def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:

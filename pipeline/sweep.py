@@ -195,10 +195,6 @@ def sanitise(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=-]", "_", text)
 
 
-def _same_values(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    return json.dumps(a, sort_keys=True, default=str) == json.dumps(b, sort_keys=True, default=str)
-
-
 def variant_name(sweep_name: str, values: dict[str, Any]) -> str:
     # '=' is allowed in config names (PipelineConfig.name's pattern), so the folder reads like the override
     return sanitise("__".join([sweep_name] + [f"{k}={_name_part(v)}" for k, v in values.items()]))
@@ -275,7 +271,7 @@ def load_sweep(path: str | Path) -> Sweep:
         vname = variant_name(name, values)
         if vname in seen:
             j = seen[vname]
-            if _same_values(combos[j], values):
+            if combos[j] == values:
                 raise ConfigError(f"{path}: variants {j} and {i} are the same ({vname}); remove one")
             raise ConfigError(f"{path}: variants {j} ({combos[j]}) and {i} ({values}) differ but get the same folder "
                               f"name {vname} (folder names keep only letters, digits and ._=-); make them differ there")

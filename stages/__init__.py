@@ -44,7 +44,8 @@ _SIM_CODE = ("stages/packing.py", "stages/consolidation.py", "stages/biaxial.py"
 STUDIES: list[Stage] = [
     Stage("study_accuracy", "error against run time over loading rate and dt, with the seed spread",
           sections=_SIM, inputs=("consolidation",), compute="pipeline.study:accuracy",
-          code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_accuracy"),
+          code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_accuracy",
+          check="pipeline.study:accuracy_grid"),
     Stage("study_consolidation", "e0 and mean overlap against confining stress and compaction friction",
           sections=_SIM[:5], inputs=("packing",), compute="pipeline.study:consolidation_scan",
           code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_consolidation"),
