@@ -6,8 +6,10 @@ name carries the stage's cache key, so a checkpoint is only ever resumed by the 
 computation; since the engine restarts bit for bit, a resumed run writes the same artefact
 as an uninterrupted one.  The checkpoint is deleted once the artefact is written.
 
-Ctrl-C (SIGINT) only raises a flag; the stage loop sees it at its next chunk boundary,
-writes a checkpoint and raises :class:`Interrupted`.
+Ctrl-C (SIGINT) or SIGTERM (``kill``, a batch scheduler's time limit) only raises a flag; the
+stage loop sees it at its next chunk boundary, writes a checkpoint and raises
+:class:`Interrupted`.  A signal the process was started with ignored (SIGINT in a shell's
+background job, ``cmd &``) stays ignored, as Python itself leaves it.
 """
 from __future__ import annotations
 
@@ -22,31 +24,77 @@ from pipeline.artefacts import atomic_write_bytes
 
 
 class Interrupted(KeyboardInterrupt):
-    """Raised after a checkpoint was written in response to Ctrl-C."""
+    """Raised after a checkpoint was written in response to Ctrl-C or SIGTERM."""
 
 
-_FLAG = {"set": False}
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a stage that takes checkpoints: stop at once, like Ctrl-C."""
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C; kill, and a batch scheduler's time limit
+_FLAG = {"signal": None}
+
+
+def _install(handlers: dict) -> dict:
+    """Install ``{signum: handler}`` where the signal is not ignored; returns the old handlers (main thread only:
+    elsewhere signal.signal raises ValueError and nothing changes)."""
+    old = {}
+    try:
+        for signum, handler in handlers.items():
+            if signal.getsignal(signum) != signal.SIG_IGN:  # a background job's ignored signal stays ignored
+                old[signum] = signal.signal(signum, handler)
+    except ValueError:
+        pass
+    return old
+
+
+def _restore(old: dict) -> None:
+    for signum, handler in old.items():
+        signal.signal(signum, handler)
 
 
 @contextmanager
 def graceful_interrupt():
-    """Turn SIGINT into a flag for the duration (main thread only)."""
+    """Turn SIGINT and SIGTERM into a flag for the duration (see :func:`_install`)."""
     def handler(signum, frame):
-        _FLAG["set"] = True
-    try:
-        old = signal.signal(signal.SIGINT, handler)
-    except ValueError:  # not the main thread: leave Ctrl-C as it is
-        yield
-        return
-    _FLAG["set"] = False
+        _FLAG["signal"] = signum
+    _FLAG["signal"] = None
+    old = _install({s: handler for s in STOP_SIGNALS})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old)
+        _restore(old)
+
+
+@contextmanager
+def terminate_as_interrupt():
+    """SIGTERM raises :class:`Terminated` for the duration, as SIGINT raises KeyboardInterrupt, so that a run
+    stopped by ``kill`` or a scheduler stops as a Ctrl-C does: the stage that was running leaves nothing."""
+    def handler(signum, frame):
+        raise Terminated()
+    _FLAG["signal"] = None
+    old = _install({signal.SIGTERM: handler})
+    try:
+        yield
+    finally:
+        _restore(old)
 
 
 def interrupt_requested() -> bool:
-    return _FLAG["set"]
+    return _FLAG["signal"] is not None
+
+
+def stop_signal_name() -> str:
+    """"Ctrl-C" or "SIGTERM": what a checkpointing stage flagged (for messages)."""
+    return "SIGTERM" if _FLAG["signal"] == signal.SIGTERM else "Ctrl-C"
+
+
+def stop_signal(exc: KeyboardInterrupt) -> int:
+    """The signal that stopped the run: the one a checkpointing stage flagged, SIGTERM for :class:`Terminated`,
+    else SIGINT."""
+    if _FLAG["signal"] is not None:
+        return int(_FLAG["signal"])
+    return int(signal.SIGTERM if isinstance(exc, Terminated) else signal.SIGINT)
 
 
 class Checkpointer:

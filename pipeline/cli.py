@@ -4,13 +4,14 @@ Exit codes: 0 success, 1 ``diff`` found differences (or ``dvc-yaml --check`` fou
 stale), 2 bad input (config, missing or damaged artefact, unknown stage), 3 a simulation
 stopped because it went unstable, 4 a stage could not finish with the config given (no
 equilibrium within its step budget, discs that cannot be placed: the message names the
-setting), 130 interrupted.
+setting), 130 interrupted by Ctrl-C (SIGINT), 143 by SIGTERM.
 """
 from __future__ import annotations
 
 import argparse
 import errno
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -146,59 +147,63 @@ def main(argv: list[str] | None = None) -> int:
     share_numba_cache()  # before any stage imports numba: `all` and `dvc repro` reuse the tests' builds
     from pipeline.artefacts import ArtefactError
     from pipeline.config import ConfigError
+    from pipeline.checkpoint import terminate_as_interrupt
     from pipeline.graph import StageError
     args = _parser().parse_args(argv)
-    try:
-        if args.command == "all":
-            return _cmd_run(args, [_stage_names()[-1]])
-        if args.command == "run":
-            return _cmd_run(args, [args.stage])
-        if args.command == "study":
-            return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
-        if args.command == "bench":
-            from pipeline import bench
-            return bench.main(args)
-        if args.command == "sweep":
-            from pipeline import sweep
-            return sweep.main(args)
-        if args.command == "status":
-            return _cmd_status(args)
-        if args.command == "path":
-            print(_graph(args).artefact_path(args.stage))
-            return 0
-        if args.command == "metrics":
-            return _cmd_metrics(args)
-        if args.command == "diff":
-            return _cmd_diff(args)
-        if args.command == "bless":
-            from pipeline.golden import bless
-            return bless(args.config)
-        if args.command == "dvc-yaml":
-            return _cmd_dvc_yaml(args)
-    except (ConfigError, ArtefactError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    with terminate_as_interrupt():  # kill / a scheduler's SIGTERM stops a run as Ctrl-C does
+        try:
+            if args.command == "all":
+                return _cmd_run(args, [_stage_names()[-1]])
+            if args.command == "run":
+                return _cmd_run(args, [args.stage])
+            if args.command == "study":
+                return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
+            if args.command == "bench":
+                from pipeline import bench
+                return bench.main(args)
+            if args.command == "sweep":
+                from pipeline import sweep
+                return sweep.main(args)
+            if args.command == "status":
+                return _cmd_status(args)
+            if args.command == "path":
+                print(_graph(args).artefact_path(args.stage))
+                return 0
+            if args.command == "metrics":
+                return _cmd_metrics(args)
+            if args.command == "diff":
+                return _cmd_diff(args)
+            if args.command == "bless":
+                from pipeline.golden import bless
+                return bless(args.config)
+            if args.command == "dvc-yaml":
+                return _cmd_dvc_yaml(args)
+        except (ConfigError, ArtefactError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            where = exc.filename or "the results folder"
+            hint = ("the disk is full: free space and re-run; finished artefacts are intact"
+                    if exc.errno == errno.ENOSPC else "choose a writable --results folder")
+            print(f"error: cannot write {where}: {exc.strerror or exc} ({hint})", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            from pipeline.checkpoint import Interrupted, stop_signal
+            signum = stop_signal(exc)
+            how = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+            if isinstance(exc, Interrupted):  # a stage with checkpoints wrote one, or had just finished
+                print(f"{how}: {exc}; re-run the same command to resume", file=sys.stderr)
+            else:
+                print(f"{how}: the stage that was running was not completed (the stages finished before it are "
+                      "kept); re-run the same command to go on", file=sys.stderr)
+            return 128 + signum
+        except StageError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 4
+        except Exception as exc:
+            from pipeline.dem import InstabilityError
+            if isinstance(exc, InstabilityError):
+                print(f"error: simulation unstable: {exc}", file=sys.stderr)
+                return 3
+            raise
         return 2
-    except OSError as exc:
-        where = exc.filename or "the results folder"
-        hint = ("the disk is full: free space and re-run; finished artefacts are intact" if exc.errno == errno.ENOSPC
-                else "choose a writable --results folder")
-        print(f"error: cannot write {where}: {exc.strerror or exc} ({hint})", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        from pipeline.checkpoint import Interrupted
-        if isinstance(exc, Interrupted):  # a stage with checkpoints wrote one, or had just finished
-            print(f"interrupted: {exc}; re-run the same command to resume", file=sys.stderr)
-        else:
-            print("interrupted: the stage that was running was not completed (the stages finished before it are "
-                  "kept); re-run the same command to go on", file=sys.stderr)
-        return 130
-    except StageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 4
-    except Exception as exc:
-        from pipeline.dem import InstabilityError
-        if isinstance(exc, InstabilityError):
-            print(f"error: simulation unstable: {exc}", file=sys.stderr)
-            return 3
-        raise
-    return 2

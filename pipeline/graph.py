@@ -31,7 +31,7 @@ import xarray as xr
 from pipeline import __version__
 from pipeline.artefacts import (SCHEMA_VERSION, ArtefactError, atomic_write_bytes, atomic_write_json, read_artefact,
                                 sha256_file, write_artefact)
-from pipeline.checkpoint import Checkpointer, Interrupted, graceful_interrupt, interrupt_requested
+from pipeline.checkpoint import Checkpointer, Interrupted, graceful_interrupt, interrupt_requested, stop_signal_name
 from pipeline.config import PipelineConfig
 
 #: Repository root: every declared code path is relative to it.
@@ -242,12 +242,13 @@ class Graph:
             self._store_shared(name)
             ran = True
             if stop:
-                raise Interrupted(f"Ctrl-C as [{name}] finished: it was written, the stages after it were not run")
+                raise Interrupted(f"{stop_signal_name()} as [{name}] finished: it was written, the stages after "
+                                  f"it were not run")
         return ran
 
     def _execute(self, name: str) -> bool:
-        """Run one stage and write its outputs; True if Ctrl-C came as a stage with checkpoints finished (its
-        outputs are written, and the run should stop)."""
+        """Run one stage and write its outputs; True if Ctrl-C or SIGTERM came as a stage with checkpoints finished
+        (its outputs are written, and the run should stop)."""
         stage = self.stages[name]
         parts = self.key_parts(name)
         inputs: dict[str, xr.Dataset] = {}
@@ -265,8 +266,8 @@ class Graph:
                                 self.config.execution.checkpoint_every_steps)
             kwargs["checkpoint"] = ckpt
         t0 = time.perf_counter()
-        # a stage that takes checkpoints turns Ctrl-C into a flag it reads between chunks (it writes a checkpoint,
-        # then raises Interrupted); any other stage is stopped at once, before it writes anything
+        # a stage that takes checkpoints turns Ctrl-C and SIGTERM into a flag it reads between chunks (it writes a
+        # checkpoint, then raises Interrupted); any other stage is stopped at once, before it writes anything
         with graceful_interrupt() if ckpt is not None else contextlib.nullcontext():
             out = compute(self.config, inputs, **kwargs)
         stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, go no further

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.artefacts import SCHEMA_VERSION
+from tests.helpers import sigint_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -106,26 +107,27 @@ class TestStageErrors:
         assert "Traceback" not in r.stderr
         assert snapshot(results) == before
 
-    def test_ctrl_c_in_a_stage_without_checkpoints_stops_the_run_and_writes_nothing(self, results):
+    @pytest.mark.parametrize("signame, rc, said", [("SIGINT", 130, "interrupted"),
+                                                   ("SIGTERM", 143, "stopped by SIGTERM")])
+    def test_ctrl_c_in_a_stage_without_checkpoints_stops_the_run_and_writes_nothing(self, results, signame, rc, said):
+        """Ctrl-C, or SIGTERM (kill, a batch scheduler's time limit), while the packing compacts."""
         import os
         import signal
         before = snapshot(results)
         args = ["all", "--config", "configs/smoke.yaml", "--set", "scene.particles=3000", "--results", str(results)]
-        proc = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=REPO, env={**os.environ},
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        with sigint_as_at_a_terminal():
+            proc = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=REPO, env={**os.environ},
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         seen = []
         for line in proc.stderr:  # the packing stage has begun compacting
             seen.append(line)
             if "[packing]" in line and "steps" in line:
                 break
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))
         _, rest = proc.communicate(timeout=600)
         err = "".join(seen) + rest
-        # a child inherits its parent's blocked signals and ignored dispositions: say what they were if it fails
-        parent = (f"test process: SIGINT handler {signal.getsignal(signal.SIGINT)!r}, blocked signals "
-                  f"{sorted(signal.pthread_sigmask(signal.SIG_BLOCK, []))}")
-        assert proc.returncode == 130, parent + "\n" + err
-        assert "interrupted: the stage that was running was not completed" in err
+        assert proc.returncode == rc, err
+        assert f"{said}: the stage that was running was not completed" in err and "Traceback" not in err
         assert "[consolidation]" not in err
         assert snapshot(results) == before
 

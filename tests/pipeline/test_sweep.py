@@ -288,3 +288,51 @@ def test_a_misspelt_metric_is_named_and_an_old_figure_removed(tmp_path, capsys):
     assert (results / "typo" / "summary.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     sweep.write_summary(s, {}, results)  # every variant failed: nothing to plot
     assert not (results / "typo" / "summary.png").exists() and (results / "typo" / "summary.nc").is_file()
+
+
+def test_failed_variants_exit_1_and_a_follower_runs_when_its_leader_failed(tmp_path):
+    """Packing cannot reach equilibrium in 100 steps: the leader fails there, its follower (same packing, other
+    slip.beta_deg) is still submitted, computes the packing itself rather than waiting for a copy, fails the same
+    way; the sweep writes its summary, names both failures and exits 1."""
+    f = tmp_path / "fails.yaml"
+    f.write_text(f"name: fails\nbase: {REPO / 'configs' / 'smoke.yaml'}\nfixed: {{packing.max_steps: 100}}\n"
+                 f"grid: {{slip.beta_deg: [40.0, 45.0]}}\n")
+    s = sweep.load_sweep(f)
+    leader, follower = s.variants
+    assert follower.leader == leader.name and "packing" in follower.shares
+    results = tmp_path / "results"
+    with dask_cluster(tmp_path, n_workers=1) as (addr, _):
+        r = subprocess.run(_sweep_cmd(f, addr, results), cwd=REPO, env=ENV, capture_output=True, text=True,
+                           timeout=600)
+    assert r.returncode == 1, r.stderr[-4000:]
+    for v in s.variants:
+        assert f"FAILED {v.name}: StageError" in r.stderr
+        log = (results / "fails" / "logs" / f"{v.name}.log").read_text()
+        assert "[packing] missing: no artefact yet -> running" in log, log  # the follower found nothing to copy
+        assert not (results / v.name / "packing.nc").exists()
+    assert r.stderr.index(f"FAILED {leader.name}") < r.stderr.index(f"FAILED {follower.name}")
+    assert "2 variant(s) failed" in r.stderr and "re-run the same command" in r.stderr
+    ds = xr.open_dataset(results / "fails" / "summary.nc")
+    assert list(ds["status"].values) == ["failed", "failed"]
+    assert all("no equilibrium" in e or "max_steps" in e for e in ds["error"].values), ds["error"].values
+    ds.close()
+    assert not (results / "fails" / "summary.png").exists()  # nothing numeric to plot
+
+
+def test_summary_of_mixed_outcomes_gives_nan_metrics_to_the_failed(tmp_path):
+    f = tmp_path / "mixed.yaml"
+    f.write_text(f"name: mixed\nbase: {REPO / 'configs' / 'smoke.yaml'}\ngrid: {{contact.friction: [0.3, 0.5, 0.7]}}\n")
+    s = sweep.load_sweep(f)
+    a, b, c = (v.name for v in s.variants)
+    outcomes = {a: {"metrics": {"biaxial": {"peak_stress_ratio": 2.5, "note": "text"}}},
+                b: {"name": b, "error": "StageError: boom"},
+                c: {"metrics": {"biaxial": {"peak_stress_ratio": 2.9}, "slip": {"bands": 2}}}}
+    ds = sweep.summary_dataset(s, outcomes)
+    assert list(ds["status"].values) == ["ok", "failed", "ok"]
+    assert list(ds["error"].values) == ["", "StageError: boom", ""]
+    np.testing.assert_array_equal(ds["biaxial.peak_stress_ratio"].values, [2.5, np.nan, 2.9])
+    np.testing.assert_array_equal(ds["slip.bands"].values, [np.nan, np.nan, 2.0])
+    assert "biaxial.note" not in ds  # text metrics are not columns
+    assert ds["contact.friction"].values.tolist() == [0.3, 0.5, 0.7]
+    # a variant with no outcome at all (the client stopped before it) counts as failed
+    assert list(sweep.summary_dataset(s, {a: outcomes[a]})["status"].values) == ["ok", "failed", "failed"]

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import sigint_as_at_a_terminal
+
 REPO = Path(__file__).resolve().parents[2]
 # slow loading so that the run lasts a few seconds; checkpoints every 5000 steps
 ARGS = ["--config", "configs/smoke.yaml", "--set", "biaxial.inertial_number=2e-5",
@@ -87,14 +89,19 @@ class TestKillAndResume:
         assert rc == 0, err
         assert diff(reference, folder / "biaxial.nc")[0] == 0
 
-    def test_ctrl_c_writes_a_checkpoint_and_says_how_to_resume(self, reference, tmp_path):
+    @pytest.mark.parametrize("signame, rc, said", [("SIGINT", 130, "interrupted"),
+                                                   ("SIGTERM", 143, "stopped by SIGTERM")])
+    def test_ctrl_c_writes_a_checkpoint_and_says_how_to_resume(self, reference, tmp_path, signame, rc, said):
+        """Ctrl-C, or SIGTERM (kill, a batch scheduler's time limit: the checkpoint saves the hours already run)."""
         folder = _prepare(tmp_path)
-        p = cli("run", "biaxial", results=tmp_path, wait=False)
+        with sigint_as_at_a_terminal():
+            p = cli("run", "biaxial", results=tmp_path, wait=False)
         assert _wait_for_new_checkpoint(folder, p)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(getattr(signal, signame))
         _, err = p.communicate(timeout=120)
-        assert p.returncode == 130, err
-        assert "checkpoint written" in err and "re-run the same command to resume" in err
+        assert p.returncode == rc, err
+        assert f"{said}: biaxial stopped at step" in err and "checkpoint written" in err
+        assert "re-run the same command to resume" in err
         rc, _, err = cli("run", "biaxial", results=tmp_path)
         assert rc == 0 and "resuming from the checkpoint" in err
         assert diff(reference, folder / "biaxial.nc")[0] == 0
