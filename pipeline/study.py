@@ -95,7 +95,8 @@ def reference_run(grid: list[tuple[float, float]]) -> int:
 
 def pairwise_rms(curves: np.ndarray) -> float:
     """RMS over all pairs (a, b) of the RMS distance between curves a and b (curves: (runs, points)): the typical
-    distance between two single runs, which is what each run's curve error against the reference is."""
+    distance between two single runs, which is what each run's error against the reference is.  For one point per
+    run it is sqrt(2) times the sample standard deviation (ddof=1)."""
     n = curves.shape[0]
     d2 = [np.mean((curves[a] - curves[b]) ** 2) for a in range(n) for b in range(a + 1, n)]
     return float(np.sqrt(np.mean(d2)))
@@ -163,10 +164,11 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                      "is_reference": run is ref, "is_seed_run": m["seed"] != cfg.scene.seed})
     table = pd.DataFrame(rows)
     default = table[(table.inertial_number == cfg.biaxial.inertial_number) & (table.dt == base_dt)]
-    spread = {k: float(np.std(default[c].values, ddof=1)) for k, c in
+    # seed to seed: the RMS difference between two seeds' values (sqrt(2) sd) and curves, since each error is the
+    # difference between two single runs, the run and the reference
+    spread = {k: pairwise_rms(default[c].values[:, None]) for k, c in
               (("peak", "peak_stress_ratio"), ("critical", "critical_stress_ratio"),
                ("void10", "void_ratio_at_10pct"))}
-    # curve spread: the RMS distance between two seeds' curves, comparable with a run's distance from the reference
     seed_curves = np.array([np.interp(grid, r["eps"], r["ratio"]) for r in
                             [runs[k] for k in range(len(meta)) if meta[k]["inertial_number"] == cfg.biaxial.inertial_number
                              and meta[k]["dt"] == base_dt] + seed_runs])
@@ -176,8 +178,7 @@ def accuracy(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         c: var(("run",), table[c].values, _UNITS.get(c, "1"), c.replace("_", " ")) for c in table.columns
     })
     for k, v in spread.items():
-        what = ("RMS distance between two seeds' curves" if k == "curve_l2"
-                else "standard deviation over seeds")
+        what = "RMS distance between two seeds' curves" if k == "curve_l2" else "RMS difference between two seeds"
         ds[f"seed_spread_{k}"] = var((), v, "1", f"{what} at the default setting: {k}")
     ds.attrs.update({"title": "error against run time",
                      "reference": f"I={meta[ref_i]['inertial_number']:g}, dt={meta[ref_i]['dt']:g} s",
@@ -211,8 +212,7 @@ def _accuracy_figure(cfg, table: pd.DataFrame, spread: dict) -> dict[str, bytes]
             ax.loglog(g.wall_time_s, np.maximum(g[err], floor), "o-", label=f"dt/dt_crit = {dt / cfg.dt_critical:.2f}")
             for _, r in g.iterrows():
                 ax.annotate(f"I={r.inertial_number:g}", (r.wall_time_s, max(r[err], floor)), fontsize=6)
-        ax.axhspan(floor, spread[key], color="0.85",
-                   label="seed to seed (RMS distance)" if key == "curve_l2" else "seed spread (1 sd)")
+        ax.axhspan(floor, spread[key], color="0.85", label="seed to seed (RMS difference of two seeds)")
         ax.set_ylim(bottom=floor)
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())  # minor labels overlap on a short range
         ax.set_xlabel("wall time of the biaxial run (s)")

@@ -76,11 +76,13 @@ class TestAccuracy:
         cfg = load_config(PAPER)
         ds = study.accuracy(cfg, {"consolidation": None}).dataset
         offs = [_offset(2e-4, 1.0)] + [SEED_OFFSETS[s] for s in (2, 3, 4)]  # the default run and three seeds
-        assert float(ds.seed_spread_peak) == pytest.approx(np.std(offs, ddof=1), rel=1e-9)
-        assert float(ds.seed_spread_void10) == pytest.approx(np.std(offs, ddof=1) / 10, rel=1e-9)
+        # every band is the RMS difference between two seeds, as each error is a difference of two single runs;
         # constant offsets: the RMS distance of two curves is the difference of their offsets
         pairs = [(a - b) ** 2 for i, a in enumerate(offs) for b in offs[i + 1:]]
-        assert float(ds.seed_spread_curve_l2) == pytest.approx(np.sqrt(np.mean(pairs)), rel=1e-9)
+        rms_difference = np.sqrt(np.mean(pairs))
+        assert rms_difference == pytest.approx(np.sqrt(2) * np.std(offs, ddof=1), rel=1e-12)  # the identity
+        for band, scale in (("peak", 1), ("critical", 1), ("curve_l2", 1), ("void10", 10)):
+            assert float(ds[f"seed_spread_{band}"]) == pytest.approx(rms_difference / scale, rel=1e-9), band
 
     def test_writes_its_table_and_figure(self, fake_runs):
         out = study.accuracy(load_config(PAPER), {"consolidation": None})
