@@ -41,7 +41,9 @@ def _install(handlers: dict) -> dict:
     old = {}
     try:
         for signum, handler in handlers.items():
-            if signal.getsignal(signum) != signal.SIG_IGN:  # a background job's ignored signal stays ignored
+            current = signal.getsignal(signum)
+            # a background job's ignored signal stays ignored; a handler set outside Python could not be put back
+            if current is not None and current != signal.SIG_IGN:
                 old[signum] = signal.signal(signum, handler)
     except ValueError:
         pass
