@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import io
 import signal
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -28,41 +29,52 @@ class Interrupted(KeyboardInterrupt):
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM outside a stage that takes checkpoints: stop at once, like Ctrl-C."""
+    """SIGTERM outside a stage that takes checkpoints: stop now, like Ctrl-C."""
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C; kill, and a batch scheduler's time limit
 _FLAG = {"signal": None}
 
 
-def _install(handlers: dict) -> dict:
-    """Install ``{signum: handler}`` where the signal is not ignored; returns the old handlers (main thread only:
-    elsewhere signal.signal raises ValueError and nothing changes)."""
-    old = {}
-    try:
-        for signum, handler in handlers.items():
-            current = signal.getsignal(signum)
-            # a background job's ignored signal stays ignored; a handler set outside Python could not be put back
-            if current is not None and current != signal.SIG_IGN:
-                old[signum] = signal.signal(signum, handler)
-    except ValueError:
-        pass
-    return old
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _install(handlers: dict, old: dict) -> None:
+    """Install ``{signum: handler}`` where the signal is not ignored, recording each old handler in ``old`` before
+    it is replaced, so that a signal arriving halfway still leaves ``old`` complete for :func:`_restore`."""
+    for signum, handler in handlers.items():
+        current = signal.getsignal(signum)
+        # a background job's ignored signal stays ignored; a handler set outside Python could not be put back
+        if current is not None and current != signal.SIG_IGN:
+            old[signum] = current
+            signal.signal(signum, handler)
 
 
 def _restore(old: dict) -> None:
+    """Put every old handler back, even if a signal's handler raises on the way (that exception goes on after)."""
+    error = None
     for signum, handler in old.items():
-        signal.signal(signum, handler)
+        while True:
+            try:
+                signal.signal(signum, handler)
+                break
+            except KeyboardInterrupt as exc:  # a stop signal's handler raised here: finish, then raise it
+                error = error or exc
+    if error is not None:
+        raise error
 
 
 @contextmanager
 def graceful_interrupt():
-    """Turn SIGINT and SIGTERM into a flag for the duration (see :func:`_install`)."""
+    """Turn SIGINT and SIGTERM into a flag for the duration (main thread only; see :func:`_install`)."""
     def handler(signum, frame):
         _FLAG["signal"] = signum
-    _FLAG["signal"] = None
-    old = _install({s: handler for s in STOP_SIGNALS})
+    old: dict = {}
     try:
+        if _main_thread():  # elsewhere a signal can be neither handled nor flagged: leave the flag alone
+            _FLAG["signal"] = None
+            _install({s: handler for s in STOP_SIGNALS}, old)
         yield
     finally:
         _restore(old)
@@ -71,12 +83,15 @@ def graceful_interrupt():
 @contextmanager
 def terminate_as_interrupt():
     """SIGTERM raises :class:`Terminated` for the duration, as SIGINT raises KeyboardInterrupt, so that a run
-    stopped by ``kill`` or a scheduler stops as a Ctrl-C does: the stage that was running leaves nothing."""
+    stopped by ``kill`` or a scheduler stops as a Ctrl-C does: the stage that was running leaves nothing (at the
+    next Python line: a compiled engine call finishes first)."""
     def handler(signum, frame):
         raise Terminated()
-    _FLAG["signal"] = None
-    old = _install({signal.SIGTERM: handler})
+    old: dict = {}
     try:
+        if _main_thread():
+            _FLAG["signal"] = None
+            _install({signal.SIGTERM: handler}, old)
         yield
     finally:
         _restore(old)

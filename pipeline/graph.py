@@ -226,9 +226,10 @@ class Graph:
     def run(self, target: str, force: bool = False) -> bool:
         """Make ``target`` fresh; returns True if anything was recomputed."""
         ran = False
-        for name in self.needed(target):  # every stage's own limits first, before any of them runs
+        needed = self.needed(target)
+        for name in needed:  # every stage's own limits first, before any of them runs
             self.stages[name].check_config(self.config)
-        for name in self.needed(target):
+        for name in needed:
             state, reasons = self.status(name)
             if state == "fresh" and not (force and name == target):
                 self.log(f"[{name}] fresh, skipped")
@@ -242,8 +243,9 @@ class Graph:
             self._store_shared(name)
             ran = True
             if stop:
-                raise Interrupted(f"{stop_signal_name()} as [{name}] finished: it was written, the stages after "
-                                  f"it were not run")
+                rest = ("it was the last stage asked for" if name == needed[-1]
+                        else "the stages after it were not run")
+                raise Interrupted(f"{stop_signal_name()} as [{name}] finished: it was written, {rest}")
         return ran
 
     def _execute(self, name: str) -> bool:

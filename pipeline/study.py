@@ -21,6 +21,7 @@ import math
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 import pandas as pd
@@ -43,9 +44,20 @@ N_SEEDS = 3
 VOID_STRAIN = 0.10
 
 
-def _pool() -> ProcessPoolExecutor:
-    """Two worker processes, spawned: the engine's OpenMP runtime must not be forked."""
-    return ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+@contextmanager
+def _pool():
+    """Two worker processes, spawned: the engine's OpenMP runtime must not be forked.  If the study stops (Ctrl-C,
+    SIGTERM, a failed run) the workers are ended, not waited for: their runs can take minutes, and a batch
+    scheduler's SIGKILL follows its SIGTERM within seconds."""
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        yield pool
+    except BaseException:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public way before Python 3.14
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _variant(cfg: PipelineConfig, **sections) -> PipelineConfig:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.artefacts import SCHEMA_VERSION
-from tests.helpers import sigint_as_at_a_terminal
+from tests.helpers import stop_signals_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -115,7 +115,7 @@ class TestStageErrors:
         import signal
         before = snapshot(results)
         args = ["all", "--config", "configs/smoke.yaml", "--set", "scene.particles=3000", "--results", str(results)]
-        with sigint_as_at_a_terminal():
+        with stop_signals_as_at_a_terminal():
             proc = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=REPO, env={**os.environ},
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         seen = []

@@ -12,11 +12,12 @@ from pipeline.checkpoint import (Checkpointer, Terminated, graceful_interrupt, i
 
 @pytest.fixture
 def saved_handlers():
-    """Every test here changes this process's handlers: put them back whatever happens."""
+    """Every test here changes this process's handlers and the flag: put them back whatever happens."""
     old = {s: signal.getsignal(s) for s in checkpoint.STOP_SIGNALS}
-    yield
+    yield old
     for s, h in old.items():
         signal.signal(s, h)
+    checkpoint._FLAG["signal"] = None
 
 
 class TestGracefulInterrupt:
@@ -56,7 +57,7 @@ class TestTerminateAsInterrupt:
                 os.kill(os.getpid(), signal.SIGTERM)
         assert isinstance(info.value, KeyboardInterrupt)  # every `except KeyboardInterrupt` cleans up for it too
         assert stop_signal(info.value) == signal.SIGTERM
-        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+        assert signal.getsignal(signal.SIGTERM) == saved_handlers[signal.SIGTERM]  # restored
 
     def test_a_plain_keyboard_interrupt_is_sigint(self, saved_handlers):
         with terminate_as_interrupt():
@@ -69,6 +70,56 @@ class TestTerminateAsInterrupt:
                 assert interrupt_requested()
             with pytest.raises(Terminated):  # after the stage, SIGTERM stops at once again
                 os.kill(os.getpid(), signal.SIGTERM)
+
+
+class TestHandlersAlwaysRestored:
+    def test_a_signal_between_two_installs(self, saved_handlers, monkeypatch):
+        """SIGTERM raising Terminated just after SIGINT's flag handler went in: both old handlers come back."""
+        real = signal.signal
+
+        def install_then_terminate(signum, handler):
+            old = real(signum, handler)
+            if signum == signal.SIGINT and handler is not signal.default_int_handler:
+                raise Terminated()  # what terminate_as_interrupt's handler does at this point
+            return old
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        monkeypatch.setattr(signal, "signal", install_then_terminate)
+        with pytest.raises(Terminated):
+            with graceful_interrupt():
+                pass
+        monkeypatch.undo()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGTERM) == saved_handlers[signal.SIGTERM]
+
+    def test_a_signal_between_two_restores(self, saved_handlers, monkeypatch):
+        """Ctrl-C arriving as SIGINT's own handler comes back: SIGTERM's is restored too, then it is raised."""
+        real = signal.signal
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        with pytest.raises(KeyboardInterrupt):
+            with graceful_interrupt():
+                def restore_then_interrupt(signum, handler):
+                    old = real(signum, handler)
+                    if handler is signal.default_int_handler:
+                        monkeypatch.setattr(signal, "signal", real)
+                        raise KeyboardInterrupt  # default_int_handler running for a pending SIGINT
+                    return old
+                monkeypatch.setattr(signal, "signal", restore_then_interrupt)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGTERM) == saved_handlers[signal.SIGTERM]
+
+    def test_another_thread_neither_installs_nor_clears_the_flag(self, saved_handlers):
+        import threading
+        checkpoint._FLAG["signal"] = signal.SIGINT  # the main thread's stage flagged a Ctrl-C
+        seen = {}
+
+        def worker():
+            with graceful_interrupt():
+                seen["handler"] = signal.getsignal(signal.SIGTERM)
+        t = threading.Thread(target=worker)
+        t.start()
+        t.join()
+        assert seen["handler"] == saved_handlers[signal.SIGTERM]
+        assert interrupt_requested() and stop_signal(KeyboardInterrupt()) == signal.SIGINT
 
 
 class TestCheckpointer:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import sigint_as_at_a_terminal
+from tests.helpers import stop_signals_as_at_a_terminal
 
 REPO = Path(__file__).resolve().parents[2]
 # slow loading so that the run lasts a few seconds; checkpoints every 5000 steps
@@ -94,7 +94,7 @@ class TestKillAndResume:
     def test_ctrl_c_writes_a_checkpoint_and_says_how_to_resume(self, reference, tmp_path, signame, rc, said):
         """Ctrl-C, or SIGTERM (kill, a batch scheduler's time limit: the checkpoint saves the hours already run)."""
         folder = _prepare(tmp_path)
-        with sigint_as_at_a_terminal():
+        with stop_signals_as_at_a_terminal():
             p = cli("run", "biaxial", results=tmp_path, wait=False)
         assert _wait_for_new_checkpoint(folder, p)
         p.send_signal(getattr(signal, signame))
