@@ -243,8 +243,14 @@ def _accuracy_figure(cfg, table: pd.DataFrame, spread: dict) -> dict[str, bytes]
 
 # ---------------------------------------------------------------------------- stability
 
+#: dt / dt_crit of the cases run on the config's own scene (the paper's: 4000 discs to 25 % strain), where the
+#: small scene's threshold is checked at full size
+PAPER_SCENE_DT_RATIOS = (1.2, 1.5, 2.0)
+
+
 def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
-    """(name, overrides) of the stability matrix, on a small scene derived from ``cfg``."""
+    """(name, overrides) of the stability matrix: on a small scene derived from ``cfg``, then a few time steps on
+    ``cfg``'s own scene."""
     small = {"scene__particles": 200, "biaxial__final_axial_strain": 0.02, "biaxial__inertial_number": 1e-3,
              "biaxial__snapshot_every_strain": 0.01, "biaxial__record_every_strain": 1e-3}
     cases = [("baseline", {})]
@@ -266,7 +272,10 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
         ("confinement x 10 (large overlaps)",
          {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
     ]
-    return [(name, {**small, **ov}) for name, ov in cases]
+    full = [(f"{cfg.scene.particles} discs to {cfg.biaxial.final_axial_strain:g}, dt/dt_crit = {r}",
+             {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True})
+            for r in PAPER_SCENE_DT_RATIOS]
+    return [(name, {**small, **ov}) for name, ov in cases] + full
 
 
 def _stability_case(args) -> dict:

@@ -168,6 +168,11 @@ class TestStability:
             assert seen[name].dt_ratio == pytest.approx(cfg.dt_ratio, rel=1e-12), name
             assert seen[name].dt_critical != cfg.dt_critical
         assert seen["dt/dt_crit = 1.2"].dt_ratio == pytest.approx(1.2, rel=1e-12)
+        assert seen["dt/dt_crit = 1.2"].scene.particles == 200
+        # the last cases run on the config's own scene, whole
+        full = seen["4000 discs to 0.25, dt/dt_crit = 1.5"]
+        assert full.dt_ratio == pytest.approx(1.5, rel=1e-12) and full.integration.allow_unstable_dt
+        assert full.model_dump(exclude={"integration"}) == cfg.model_dump(exclude={"integration"})
 
     def test_markdown_writes_whole_numbers_whole(self):
         import pandas as pd
