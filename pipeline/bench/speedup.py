@@ -7,7 +7,8 @@ with ``threads = T``) alternate segments of ``--steps`` steps, ``--repeats`` tim
 by the wall clock (the only clock that credits the second thread; the serial segment is timed by the same
 clock, so time the process spends descheduled counts against both alike). The speed-up of a round is its
 serial time over its T-thread time; printed are the best over the best (bench's convention: the run least
-disturbed by the machine) and the median of the per-round ratios. Both Simulations run the same steps, so their final states are compared bit for bit:
+disturbed by the machine) and the median of the per-round ratios, and each thread count's slowest segment over its
+fastest (a note says so above 1.25 x: the host's speed moved more than the engine could). Both Simulations run the same steps, so their final states are compared bit for bit:
 the thread-count determinism claim, checked on the benchmark's own scene.
 
 What each segment had of the machine is printed beside it (against.host_counters): the CPU seconds the process used
@@ -80,7 +81,13 @@ def bench_speedup(args, log=lambda m: None) -> dict:
                 speedup=float(serial.min() / parallel.min()),
                 speedup_median=float(np.median(serial / parallel)), identical_state=bool(identical),
                 split_moves=sims["parallel"].split_moves - moves0, timed_steps=int(args.steps) * int(args.repeats),
+                serial_spread=float(serial.max() / serial.min()),
+                parallel_spread=float(parallel.max() / parallel.min()),
                 **machine)
+
+
+#: a thread count's slowest segment over its fastest above which the host's speed, not the engine, sets the ratios
+NOISY_SPREAD = 1.25
 
 
 def print_speedup(res: dict) -> None:
@@ -99,4 +106,9 @@ def print_speedup(res: dict) -> None:
           f"times in {res['timed_steps']} steps (Simulation.balance_threads)")
     print(f"speed-up: {res['speedup']:.3f} best over best, {res['speedup_median']:.3f} median of the per-round "
           f"ratios")
+    print(f"run-to-run spread (slowest segment over fastest): 1 thread {res['serial_spread']:.2f} x, "
+          f"{res['threads']} threads {res['parallel_spread']:.2f} x")
+    if max(res["serial_spread"], res["parallel_spread"]) > NOISY_SPREAD:
+        print(f"note: the same steps' time moved by more than {NOISY_SPREAD:.2f} x between segments: the host's speed "
+              f"changed during the run, and neither speed-up is resolved better than that (RESULTS.md runs U - X)")
     print("final states bit-identical: " + ("yes" if res["identical_state"] else "NO"))

@@ -23,12 +23,30 @@ def test_both_thread_counts_run_the_same_steps_and_end_in_the_same_state(monkeyp
     assert res["speedup"] == pytest.approx(res["serial_ms_per_step"] / res["ms_per_step"])
     ratios = np.array(res["serial_ms_per_step_runs"]) / np.array(res["ms_per_step_runs"])
     assert res["speedup_median"] == pytest.approx(np.median(ratios))
+    for key in ("serial", "parallel"):  # the host's speed changing during the run, as a ratio of the same steps
+        prefix = "serial_" if key == "serial" else ""
+        runs = res[prefix + "ms_per_step_runs"]
+        assert res[key + "_spread"] == pytest.approx(max(runs) / min(runs)) and res[key + "_spread"] >= 1
     assert res["identical_state"] is True  # 1 and 2 threads, 14 steps each, bit for bit
     assert res["timed_steps"] == 12 and 0 <= res["split_moves"] <= 12  # at most one move of the split a step
     for key in ("serial", "parallel"):  # what each segment had of the machine, a figure per round
         use, steal = np.array(res[key + "_cpu_use_runs"]), res[key + "_steal_share_runs"]
         assert use.shape == (3,) and len(steal) == 3 and np.all(use > 0)
         assert all(x is None for x in steal) or all(x >= 0 for x in steal)  # None where /proc/stat is not there
+
+
+@pytest.mark.parametrize("serial_runs, noted", [([2.0, 2.1, 2.05], False), ([2.0, 3.0, 2.1], True)])
+def test_a_host_whose_speed_moved_is_said_so(capsys, serial_runs, noted):
+    res = {"particles": 64000, "scene": "s", "repeats": 3, "steps": 200, "clock": "wall clock", "threads": 2,
+           "serial_ms_per_step": min(serial_runs), "serial_ms_per_step_runs": serial_runs, "ms_per_step": 1.2,
+           "ms_per_step_runs": [1.2, 1.25, 1.22], "serial_cpu_use_runs": [1.0] * 3, "parallel_cpu_use_runs": [2.0] * 3,
+           "serial_steal_share_runs": [None] * 3, "parallel_steal_share_runs": [None] * 3, "split_moves": 0,
+           "timed_steps": 600, "speedup": 1.0, "speedup_median": 1.0, "identical_state": True,
+           "serial_spread": max(serial_runs) / min(serial_runs), "parallel_spread": 1.25 / 1.2}
+    speedup.print_speedup(res)
+    out = capsys.readouterr().out
+    assert f"1 thread {max(serial_runs) / min(serial_runs):.2f} x, 2 threads 1.04 x" in out
+    assert ("the host's speed changed during the run" in out) == noted
 
 
 def test_host_counters_read_the_steal_ticks_of_the_cpu_line(tmp_path):
