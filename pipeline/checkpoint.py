@@ -33,7 +33,7 @@ class Terminated(KeyboardInterrupt):
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C; kill, and a batch scheduler's time limit
-_FLAG = {"signal": None}
+_FLAG = {"signal": None, "active": False}  # the stop signal seen; whether a stage is reading it now
 
 
 def _main_thread() -> bool:
@@ -54,13 +54,14 @@ def _install(handlers: dict, old: dict) -> None:
 def _restore(old: dict) -> None:
     """Put every old handler back, even if a signal's handler raises on the way (that exception goes on after)."""
     error = None
-    for signum, handler in old.items():
-        while True:
-            try:
-                signal.signal(signum, handler)
-                break
-            except KeyboardInterrupt as exc:  # a stop signal's handler raised here: finish, then raise it
-                error = error or exc
+    pending = list(old.items())
+    while pending:
+        try:
+            while pending:
+                signal.signal(*pending[0])  # again if interrupted after it: the same handler, no harm
+                pending.pop(0)
+        except KeyboardInterrupt as exc:  # a stop signal's handler raised here: finish, then raise it
+            error = error or exc
     if error is not None:
         raise error
 
@@ -71,12 +72,16 @@ def graceful_interrupt():
     def handler(signum, frame):
         _FLAG["signal"] = signum
     old: dict = {}
+    was_active = _FLAG["active"]
     try:
         if _main_thread():  # elsewhere a signal can be neither handled nor flagged: leave the flag alone
             _FLAG["signal"] = None
+            _FLAG["active"] = True
             _install({s: handler for s in STOP_SIGNALS}, old)
         yield
     finally:
+        if _main_thread():
+            _FLAG["active"] = was_active
         _restore(old)
 
 
@@ -98,7 +103,9 @@ def terminate_as_interrupt():
 
 
 def interrupt_requested() -> bool:
-    return _FLAG["signal"] is not None
+    """A stop signal came while a :func:`graceful_interrupt` is on (a stage's loop reads this between chunks; outside
+    one, a signal has raised already, and an old flag must not stop a stage called directly)."""
+    return _FLAG["active"] and _FLAG["signal"] is not None
 
 
 def stop_signal_name() -> str:

@@ -272,7 +272,7 @@ class Graph:
         # checkpoint, then raises Interrupted); any other stage is stopped at once, before it writes anything
         with graceful_interrupt() if ckpt is not None else contextlib.nullcontext():
             out = compute(self.config, inputs, **kwargs)
-        stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, go no further
+            stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, stop after
         wall = time.perf_counter() - t0
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
                                 config_json=json.dumps(parts["config"], sort_keys=True, separators=(",", ":")),

@@ -9,7 +9,8 @@ compared with the reference run (the slowest loading, I = 1e-4, at the configure
 peak stress ratio, critical-state stress ratio, void ratio at 10 % strain, and the RMS distance
 of the whole stress-ratio curve; with its wall time and the sigma11 servo's RMS deviation.
 
-``stability``: a matrix of small, time-bounded scenes; each ends "stable" (finite, and its
+``stability``: a matrix of small, time-bounded scenes, then a few time steps on the config's own
+scene; each ends "stable" (finite, and its
 energy balance closed within biaxial.energy_closure_tolerance), "energy balance open" (finite,
 but the stage's own check failed), "stopped" (with the engine's message) or "crashed" (an
 unexpected exception: a bug, reported in the table instead of losing the study).
@@ -53,9 +54,10 @@ def _pool():
     try:
         yield pool
     except BaseException:
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public way before Python 3.14
-            proc.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        workers = list(pool._processes.values())  # no public way before Python 3.14's kill_workers
+        pool.shutdown(wait=False, cancel_futures=True)  # first, so the jobs not started are cancelled
+        for proc in workers:
+            proc.kill()  # SIGKILL: a worker inherits an ignored SIGTERM
         raise
     pool.shutdown(wait=True)
 
@@ -372,7 +374,8 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds = xr.Dataset({c: var(("case",), table[c].values.astype(str if table[c].dtype == object else table[c].dtype),
                             "s" if c == "wall_time_s" else "1", c.replace("_", " ")) for c in table.columns})
     ds.attrs["title"] = "stability on stiff and extreme cases"
-    csv = table.to_csv(index=False, float_format="%.4g").encode()
+    whole = table.astype({c: "Int64" for c in ("biaxial_steps",) if c in table})  # not 4.489e+04 in the csv
+    csv = whole.to_csv(index=False, float_format="%.4g").encode()
     shown = ["case", "dt_over_dt_critical", "validator", "outcome", "e0", "biaxial_steps", "energy_closure",
              "energy_closure_worst", "max_overlap_over_d50", "message"]
     md = _markdown(table[[c for c in shown if c in table]])  # a column no case reached is left out

@@ -17,7 +17,7 @@ def saved_handlers():
     yield old
     for s, h in old.items():
         signal.signal(s, h)
-    checkpoint._FLAG["signal"] = None
+    checkpoint._FLAG.update(signal=None, active=False)
 
 
 class TestGracefulInterrupt:
@@ -45,7 +45,8 @@ class TestGracefulInterrupt:
     def test_each_stage_starts_with_the_flag_down(self, saved_handlers):
         with graceful_interrupt():
             os.kill(os.getpid(), signal.SIGTERM)
-        assert interrupt_requested()  # still up for the caller to read after the stage
+        # after the stage: the exit code still knows the signal, but a stage run directly is not stopped by it
+        assert stop_signal(KeyboardInterrupt()) == signal.SIGTERM and not interrupt_requested()
         with graceful_interrupt():
             assert not interrupt_requested()
 
@@ -97,29 +98,30 @@ class TestHandlersAlwaysRestored:
         signal.signal(signal.SIGINT, signal.default_int_handler)
         with pytest.raises(KeyboardInterrupt):
             with graceful_interrupt():
-                def restore_then_interrupt(signum, handler):
-                    old = real(signum, handler)
+                def interrupt_before_restoring(signum, handler):
                     if handler is signal.default_int_handler:
                         monkeypatch.setattr(signal, "signal", real)
-                        raise KeyboardInterrupt  # default_int_handler running for a pending SIGINT
-                    return old
-                monkeypatch.setattr(signal, "signal", restore_then_interrupt)
+                        raise KeyboardInterrupt  # a pending SIGINT's handler, before this restore took place
+                    return real(signum, handler)
+                monkeypatch.setattr(signal, "signal", interrupt_before_restoring)
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
         assert signal.getsignal(signal.SIGTERM) == saved_handlers[signal.SIGTERM]
 
     def test_another_thread_neither_installs_nor_clears_the_flag(self, saved_handlers):
         import threading
-        checkpoint._FLAG["signal"] = signal.SIGINT  # the main thread's stage flagged a Ctrl-C
         seen = {}
 
         def worker():
             with graceful_interrupt():
                 seen["handler"] = signal.getsignal(signal.SIGTERM)
-        t = threading.Thread(target=worker)
-        t.start()
-        t.join()
-        assert seen["handler"] == saved_handlers[signal.SIGTERM]
-        assert interrupt_requested() and stop_signal(KeyboardInterrupt()) == signal.SIGINT
+        with graceful_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)  # the main thread's stage flagged a Ctrl-C
+            mine = signal.getsignal(signal.SIGTERM)
+            t = threading.Thread(target=worker)
+            t.start()
+            t.join()
+            assert seen["handler"] is mine  # the thread installed nothing
+            assert interrupt_requested() and stop_signal(KeyboardInterrupt()) == signal.SIGINT
 
 
 class TestCheckpointer:

@@ -41,6 +41,14 @@ def explode(cfg, inputs):
     raise RuntimeError("boom")
 
 
+def compute_a_ctrl_c_at_its_end(cfg, inputs, checkpoint):
+    """compute_a for a stage that takes checkpoints, Ctrl-C arriving as it finishes (the flag, not an exception)."""
+    import os
+    import signal
+    os.kill(os.getpid(), signal.SIGINT)
+    return compute_a(cfg, inputs)
+
+
 @pytest.fixture
 def scene(tmp_path):
     code = {k: tmp_path / f"code_{k}.py" for k in "abc"}
@@ -176,6 +184,26 @@ class TestOutputs:
             g2.run("a")
         assert not g2.artefact_path("a").exists() and not g2.stamp_path("a").exists()
         assert not list(g2.folder.glob(".*.tmp"))
+
+    @pytest.mark.parametrize("target, said", [("a", "it was the last stage asked for"),
+                                              ("b", "the stages after it were not run")])
+    def test_ctrl_c_as_a_checkpointing_stage_finishes(self, scene, tmp_path, target, said):
+        """It is written, and the run stops there, saying what was left undone."""
+        import signal
+
+        from pipeline.checkpoint import Interrupted
+        make, code = scene
+        stages = [Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:compute_a_ctrl_c_at_its_end",
+                        (str(code["a"]),)),
+                  Stage("b", "second", ("slip",), ("a",), "tests.pipeline.test_graph:compute_b", (str(code["b"]),))]
+        g = Graph(stages, make().config, tmp_path / "results", log=lambda m: None)
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            with pytest.raises(Interrupted, match=f"Ctrl-C as \\[a\\] finished: it was written, {said}"):
+                g.run(target)
+        finally:
+            signal.signal(signal.SIGINT, old)
+        assert g.status("a")[0] == "fresh" and CALLS == ["a"]  # b never ran
 
     def test_input_declared_out_of_order_is_refused(self, scene):
         make, code = scene

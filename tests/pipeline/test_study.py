@@ -184,24 +184,25 @@ class TestPool:
     def test_a_stopped_study_ends_its_workers_instead_of_waiting_for_them(self):
         """Ctrl-C or SIGTERM (Terminated) while worker runs are in flight: leaving the pool does not wait for them."""
         import time
+        from concurrent.futures import CancelledError
+        from concurrent.futures.process import BrokenProcessPool
 
         from pipeline.checkpoint import Terminated
         t0 = time.perf_counter()
         with pytest.raises(Terminated):
             with study._pool() as pool:
                 jobs = [pool.submit(time.sleep, 120) for _ in range(4)]  # two at a time
-                deadline = time.perf_counter() + 60
-                while sum(f.running() for f in jobs) < 2 and time.perf_counter() < deadline:
-                    time.sleep(0.05)
-                time.sleep(0.5)  # "running" means handed to the workers' queue: give them time to start
+                time.sleep(1.0)  # the workers start and take their jobs
                 workers = list(pool._processes.values())
                 assert len(workers) == 2
                 raise Terminated()
-        assert time.perf_counter() - t0 < 60  # the sleeps would take 120 s (240 s for the third)
+        assert time.perf_counter() - t0 < 60  # the sleeps would take 120 s each, two at a time
         for w in workers:
             w.join(timeout=10)
             assert not w.is_alive()
-        assert jobs[3].cancelled()  # never handed to a worker
+        for job in jobs:  # none ran to its end: cancelled, or failed with the pool its worker left
+            with pytest.raises((CancelledError, BrokenProcessPool)):
+                job.result(timeout=10)
 
     def test_a_finished_study_waits_for_its_results(self):
         with study._pool() as pool:
