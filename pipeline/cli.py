@@ -193,11 +193,13 @@ def main(argv: list[str] | None = None) -> int:
             how = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
             if isinstance(exc, Interrupted):  # a stage with checkpoints wrote one, or had just finished
                 print(f"{how}: {exc}; re-run the same command to resume", file=sys.stderr)
-            else:
+            elif args.command in ("all", "run", "study", "sweep"):  # commands that keep the stages they finished
                 what = ("the variants that were running were not completed (their finished stages are kept)"
                         if args.command == "sweep" else
                         "the stage that was running was not completed (the stages finished before it are kept)")
                 print(f"{how}: {what}; re-run the same command to go on", file=sys.stderr)
+            else:
+                print(how, file=sys.stderr)
             return 128 + signum
         except StageError as exc:
             print(f"error: {exc}", file=sys.stderr)

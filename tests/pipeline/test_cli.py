@@ -127,3 +127,19 @@ class TestNumbaCache:
         assert pipeline.share_numba_cache() is None and "NUMBA_CACHE_DIR" not in os.environ
         (tmp_path / "pyproject.toml").write_text("")
         assert pipeline.share_numba_cache() == str(pipeline.SHARED_NUMBA_CACHE)
+
+
+class TestStopped:
+    @pytest.mark.parametrize("stop, rc, said", [("KeyboardInterrupt", 130, "interrupted"),
+                                                ("Terminated", 143, "stopped by SIGTERM")])
+    def test_a_command_that_runs_no_stages_says_only_that_it_stopped(self, monkeypatch, capsys, stop, rc, said):
+        """Ctrl-C or SIGTERM in ``bench``: the exit code of the signal, and no word of stages it does not have."""
+        from pipeline import bench, checkpoint
+        from pipeline import cli as cli_module
+        exc = KeyboardInterrupt if stop == "KeyboardInterrupt" else checkpoint.Terminated
+
+        def stopped(args):
+            raise exc()
+        monkeypatch.setattr(bench, "main", stopped)
+        assert cli_module.main(["bench"]) == rc
+        assert capsys.readouterr().err.strip() == said
