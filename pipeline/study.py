@@ -9,8 +9,8 @@ compared with the reference run (the slowest loading, I = 1e-4, at the configure
 peak stress ratio, critical-state stress ratio, void ratio at 10 % strain, and the RMS distance
 of the whole stress-ratio curve; with its wall time and the sigma11 servo's RMS deviation.
 
-``stability``: a matrix of small, time-bounded scenes, then a few time steps on the config's own
-scene; each ends "stable" (finite, and its
+``stability``: a matrix of small, time-bounded scenes, then three time steps past the validator's
+limit on the config's own scene; each ends "stable" (finite, and its
 energy balance closed within biaxial.energy_closure_tolerance), "energy balance open" (finite,
 but the stage's own check failed), "stopped" (with the engine's message) or "crashed" (an
 unexpected exception: a bug, reported in the table instead of losing the study).
@@ -251,15 +251,17 @@ PAPER_SCENE_DT_RATIOS = (1.2, 1.5, 2.0)
 
 
 def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
-    """(name, overrides) of the stability matrix: on a small scene derived from ``cfg``, then a few time steps on
-    ``cfg``'s own scene."""
+    """(name, overrides) of the stability matrix: on a small scene derived from ``cfg``, then the time steps
+    PAPER_SCENE_DT_RATIOS x dt_crit on ``cfg``'s own scene."""
     small = {"scene__particles": 200, "biaxial__final_axial_strain": 0.02, "biaxial__inertial_number": 1e-3,
              "biaxial__snapshot_every_strain": 0.01, "biaxial__record_every_strain": 1e-3}
+    def at_dt(r):  # dt = r dt_crit, past the validator's limit where r is
+        return {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True}
     cases = [("baseline", {})]
     for f in (10, 100, 1000):
         cases.append((f"kn x {f}", {"contact__kn": cfg.contact.kn * f, "integration__allow_unstable_dt": True}))
     for r in (0.1, 0.5, 0.9, 1.0, 1.2, 2.0):
-        cases.append((f"dt/dt_crit = {r}", {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True}))
+        cases.append((f"dt/dt_crit = {r}", at_dt(r)))
     cases += [
         ("monodisperse (size ratio 1)", {"scene__d_min_ratio": 0.999, "scene__d_max_ratio": 1.001,
                                          "scene__uniformity_coefficient": 1.0005, "dt_fraction": cfg.dt_ratio}),
@@ -274,8 +276,7 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
         ("confinement x 10 (large overlaps)",
          {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
     ]
-    full = [(f"{cfg.scene.particles} discs to {cfg.biaxial.final_axial_strain:g}, dt/dt_crit = {r}",
-             {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True})
+    full = [(f"{cfg.scene.particles} discs to {cfg.biaxial.final_axial_strain:g}, dt/dt_crit = {r}", at_dt(r))
             for r in PAPER_SCENE_DT_RATIOS]
     return [(name, {**small, **ov}) for name, ov in cases] + full
 
