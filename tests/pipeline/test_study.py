@@ -188,7 +188,6 @@ class TestPool:
         from concurrent.futures.process import BrokenProcessPool
 
         from pipeline.checkpoint import Terminated
-        t0 = time.perf_counter()
         with pytest.raises(Terminated):
             with study._pool() as pool:
                 jobs = [pool.submit(time.sleep, 120) for _ in range(4)]  # two at a time
@@ -196,11 +195,10 @@ class TestPool:
                 workers = list(pool._processes.values())
                 assert len(workers) == 2
                 raise Terminated()
-        assert time.perf_counter() - t0 < 60  # the sleeps would take 120 s each, two at a time
-        for w in workers:
+        for w in workers:  # killed, not left to finish their 120 s sleeps
             w.join(timeout=10)
             assert not w.is_alive()
-        for job in jobs:  # none ran to its end: cancelled, or failed with the pool its worker left
+        for job in jobs:  # none ran to its end (a sleep that did returns None): cancelled, or broken with its worker
             with pytest.raises((CancelledError, BrokenProcessPool)):
                 job.result(timeout=10)
 
