@@ -54,10 +54,13 @@ def _pool():
     try:
         yield pool
     except BaseException:
-        workers = list(pool._processes.values())  # no public way before Python 3.14's kill_workers
-        pool.shutdown(wait=False, cancel_futures=True)  # first, so the jobs not started are cancelled
-        for proc in workers:
-            proc.kill()  # SIGKILL: a worker inherits an ignored SIGTERM
+        if hasattr(pool, "kill_workers"):  # Python 3.14: shutdown(wait=False, cancel_futures=True), then SIGKILL
+            pool.kill_workers()
+        else:
+            workers = list(pool._processes.values())  # private, but the only handle before 3.14
+            pool.shutdown(wait=False, cancel_futures=True)  # first, so the jobs not started are cancelled
+            for proc in workers:
+                proc.kill()  # SIGKILL: a worker inherits an ignored SIGTERM
         raise
     pool.shutdown(wait=True)
 
@@ -250,6 +253,18 @@ def _accuracy_figure(cfg, table: pd.DataFrame, spread: dict) -> dict[str, bytes]
 PAPER_SCENE_DT_RATIOS = (1.2, 1.5, 2.0)
 
 
+#: wall-clock budget of one stability case (s) on a scene of up to BUDGET_SCENE discs loaded to BUDGET_STRAIN; a larger
+#: scene gets it in proportion to discs x strain, so that a parameter study at 16000 discs is not cut off as "stopped"
+STABILITY_BUDGET_S = 300
+BUDGET_SCENE, BUDGET_STRAIN = 4000, 0.25
+
+
+def stability_budget_s(cfg: PipelineConfig) -> int:
+    """Seconds one case on ``cfg``'s scene may take: STABILITY_BUDGET_S x max(1, N / 4000 x strain / 0.25)."""
+    scale = cfg.scene.particles / BUDGET_SCENE * cfg.biaxial.final_axial_strain / BUDGET_STRAIN
+    return int(math.ceil(STABILITY_BUDGET_S * max(1.0, scale)))
+
+
 def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
     """(name, overrides) of the stability matrix: on a small scene derived from ``cfg``, then the time steps
     PAPER_SCENE_DT_RATIOS x dt_crit on ``cfg``'s own scene."""
@@ -367,7 +382,7 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
                              "max_overlap_over_d50": float("nan"), "peak_stress_ratio": float("nan"),
                              "wall_time_s": 0.0})
             continue
-        jobs.append((v.model_dump_json(), name, 300))
+        jobs.append((v.model_dump_json(), name, stability_budget_s(v)))
     with _pool() as pool:
         rows = rows_pre + list(pool.map(_stability_case, jobs))
     order = [n for n, _ in stability_cases(cfg)]

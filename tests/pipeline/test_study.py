@@ -174,6 +174,25 @@ class TestStability:
         assert full.dt_ratio == pytest.approx(1.5, rel=1e-12) and full.integration.allow_unstable_dt
         assert full.model_dump(exclude={"integration"}) == cfg.model_dump(exclude={"integration"})
 
+    def test_each_case_gets_a_budget_in_proportion_to_its_scene(self, monkeypatch):
+        """300 s for the small scene and the paper's (4000 discs to 25 %); four times that for 16000 discs."""
+        budgets = {}
+
+        def case(args):
+            _, name, budget_s = args
+            budgets[name] = budget_s
+            return {"case": name, "outcome": "stable", "message": ""}
+        monkeypatch.setattr(study, "_stability_case", case)
+        monkeypatch.setattr(study, "_pool", lambda: ThreadPoolExecutor(max_workers=1))
+        paper = load_config(PAPER)
+        study.stability(paper, {})
+        assert set(budgets.values()) == {300}
+        budgets.clear()
+        big = load_config(PAPER, overrides=["scene.particles=16000"])
+        study.stability(big, {})
+        assert budgets["baseline"] == 300  # the small scene does not grow with the config
+        assert budgets["16000 discs to 0.25, dt/dt_crit = 1.2"] == 1200
+
     def test_markdown_writes_whole_numbers_whole(self):
         import pandas as pd
         md = study._markdown(pd.DataFrame({"steps": [2066.0, float("nan")], "x": [0.4172, 1.0], "p": [2.5e6, 3e6]}))
