@@ -176,6 +176,7 @@ stages:
       - slip.strains
       - slip.band_pixel
       - slip.band_null_samples
+      - slip.band_clip_quantile
     outs:
     - results/paper/slip.nc
     metrics:

@@ -65,6 +65,7 @@ slip:
   strains: null
   band_pixel: 0.5              # open: two pixels per mean void cell resolve the bands
   band_null_samples: 99         # open: p down to 0.01 against isotropic spectra of the same radial profile
+  band_clip_quantile: 0.98      # open: unclipped, the most extreme cells move 12 of the paper run's 100 band angles by more than their uncertainty, 0.95 - 0.995 instead of 0.98 only 2 - 3 (study band_clipping)
 figures:
   dpi: 150
   formats: [png, pdf]

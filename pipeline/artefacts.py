@@ -113,9 +113,9 @@ def _unlink_quietly(p) -> None:
 
 
 def check_described(ds: xr.Dataset) -> None:
-    """Every variable and coordinate must carry ``units`` and ``long_name``."""
+    """Every variable and coordinate must carry a ``long_name``, and ``units`` unless it holds text."""
     missing = [name for name, var in {**ds.data_vars, **ds.coords}.items()
-               if "units" not in var.attrs or "long_name" not in var.attrs]
+               if "long_name" not in var.attrs or ("units" not in var.attrs and var.dtype.kind not in "USO")]
     if missing:
         raise ArtefactError(f"variables without units/long_name: {', '.join(map(str, missing))}")
 
@@ -171,6 +171,7 @@ def read_artefact(path: str | Path, expected_sha256: str | None = None) -> xr.Da
     return ds
 
 
-def var(dims, data, units: str, long_name: str, **attrs) -> xr.Variable:
-    """A described variable: ``var(("step",), x, "Pa", "axial stress")``."""
-    return xr.Variable(dims, np.asarray(data), attrs={"units": units, "long_name": long_name, **attrs})
+def var(dims, data, units: str | None, long_name: str, **attrs) -> xr.Variable:
+    """A described variable: ``var(("step",), x, "Pa", "axial stress")``; units None for text (CF gives it none)."""
+    described = {"long_name": long_name} if units is None else {"units": units, "long_name": long_name}
+    return xr.Variable(dims, np.asarray(data), attrs={**described, **attrs})

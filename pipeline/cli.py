@@ -50,8 +50,9 @@ def _parser() -> argparse.ArgumentParser:
     sp = with_config(sub.add_parser("run", help="run one stage and what it needs"))
     sp.add_argument("stage", choices=_stage_names())
     sp.add_argument("--force", action="store_true", help="re-run the stage even if fresh")
-    sp = with_config(sub.add_parser("study", help="run a study (cached like a stage): accuracy, consolidation or stability"))
-    sp.add_argument("name", choices=["accuracy", "consolidation", "stability"])
+    sp = with_config(sub.add_parser(
+        "study", help="run a study (cached like a stage): accuracy, consolidation, stability or band_clipping"))
+    sp.add_argument("name", choices=["accuracy", "consolidation", "stability", "band_clipping"])
     sp.add_argument("--force", action="store_true", help="re-run even if fresh")
     from pipeline import bench, sweep
     sweep.add_arguments(sub.add_parser("sweep", help="run a parameter sweep (Dask distributed)"))

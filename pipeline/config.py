@@ -152,6 +152,10 @@ class SlipConfig(Section):
                               description="raster pixel of the band spectrum / mean void-cell size [1]")
     band_null_samples: int = Field(99, ge=0, le=9999,
                                    description="isotropic spectra drawn for each band's significance p (0: no test) [1]")
+    band_clip_quantile: float = Field(
+        0.98, gt=0.5, le=1.0,
+        description="phi clipped to +/- this quantile of |phi| before the band spectrum, as Fig. 5's colour scale "
+                    "is (1: not clipped) [1]")
 
     @field_validator("strains")
     @classmethod

@@ -388,7 +388,8 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     order = [n for n, _ in stability_cases(cfg)]
     table = pd.DataFrame(rows).set_index("case").loc[order].reset_index()
     ds = xr.Dataset({c: var(("case",), table[c].values.astype(str if table[c].dtype == object else table[c].dtype),
-                            "s" if c == "wall_time_s" else "1", c.replace("_", " ")) for c in table.columns})
+                            "s" if c == "wall_time_s" else None if table[c].dtype == object else "1",
+                            c.replace("_", " ")) for c in table.columns})
     ds.attrs["title"] = "stability on stiff and extreme cases"
     whole = table.astype({c: "Int64" for c in ("biaxial_steps",) if c in table})  # not 4.489e+04 in the csv
     csv = whole.to_csv(index=False, float_format="%.4g").encode()
@@ -445,3 +446,53 @@ def consolidation_scan(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     md = _markdown(table)
     return StageOutput(ds, {"runs": len(table)}, {"consolidation_scan.csv": table.to_csv(index=False).encode(),
                                                    "consolidation_scan.md": md.encode()})
+
+
+# ---------------------------------------------------------------------------- band clipping
+
+#: quantiles of |phi| at which the band study clips phi (1: not clipped)
+BAND_CLIP_QUANTILES = (0.95, 0.98, 0.99, 0.995, 1.0)
+
+
+def band_clipping(cfg: PipelineConfig, inputs: dict) -> StageOutput:
+    """The band angle of every pair's left and right slip with phi clipped at each of BAND_CLIP_QUANTILES, against
+    the slip stage's own (clipped at slip.band_clip_quantile) and its uncertainty: how far the few most extreme
+    cells move the angle, and whether the choice of quantile matters."""
+    from pipeline.voidcells import band_orientation
+    from stages.voidcells import load_pair_cells
+    b, vc, sl = inputs["biaxial"], inputs["voidcells"], inputs["slip"]
+    off = vc.pair_face_offset.values
+    rows = []
+    for p in range(sl.sizes["pair"]):
+        cells = load_pair_cells(vc, b, p)
+        h1 = b.snapshot_cell.values[int(b.pair_first.values[p])]
+        for sense in ("left", "right"):
+            phi = sl[f"phi_{sense}"].values[off[p]: off[p + 1]]
+            row = {"pair": p, "axial_strain": float(sl.pair_axial_strain.values[p]), "sense": sense,
+                   "stage_angle": float(sl[f"band_angle_{sense}"].values[p]),
+                   "stage_uncertainty": float(sl[f"band_angle_uncertainty_{sense}"].values[p])}
+            for q in BAND_CLIP_QUANTILES:  # the angle alone: it does not depend on the bootstrap
+                row[f"angle_q{q:g}"] = float(band_orientation(cells, phi, h1, pixel=cfg.slip.band_pixel,
+                                                              bootstrap=0, clip_quantile=q)[0])
+            rows.append(row)
+    table = pd.DataFrame(rows)
+    summary = []
+    for q in BAND_CLIP_QUANTILES:
+        shift = np.abs((table[f"angle_q{q:g}"] - table.stage_angle + 90) % 180 - 90)
+        summary.append({"clip_quantile": q, "median_shift_deg": float(shift.median()),
+                        "max_shift_deg": float(shift.max()),
+                        "beyond_uncertainty": int((shift > table.stage_uncertainty).sum()),
+                        "beyond_twice_uncertainty": int((shift > 2 * table.stage_uncertainty).sum()),
+                        "angles": len(table)})
+    summary = pd.DataFrame(summary)
+    ds = xr.Dataset({c: var(("angle",), table[c].values, None if table[c].dtype == object else
+                            "1" if c in ("pair", "axial_strain") else "degree", c.replace("_", " "))
+                     for c in table.columns})
+    ds.attrs["title"] = (f"band angles with phi clipped at quantiles {list(BAND_CLIP_QUANTILES)} of |phi|, against "
+                         f"the slip stage's (slip.band_clip_quantile = {cfg.slip.band_clip_quantile:g})")
+    metrics = {f"clip_{round(1000 * r.clip_quantile)}_permille_{k}": getattr(r, k) for r in summary.itertuples()
+               for k in ("median_shift_deg", "beyond_uncertainty", "beyond_twice_uncertainty")}
+    md = (f"Shift of each band angle from the slip stage's (clipped at {cfg.slip.band_clip_quantile:g}), over "
+          f"{len(table)} angles (left and right slip of every pair):\n\n" + _markdown(summary))
+    return StageOutput(ds, metrics, {"band_clipping.csv": table.to_csv(index=False, float_format="%.6g").encode(),
+                                     "band_clipping.md": md.encode()})

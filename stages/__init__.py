@@ -52,4 +52,8 @@ STUDIES: list[Stage] = [
     Stage("study_stability", "stiff and extreme scenes: stable, or stopped with a message",
           sections=_SIM, inputs=(), compute="pipeline.study:stability",
           code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_stability"),
+    Stage("study_band_clipping", "band angles with phi clipped at several quantiles of |phi|, against the slip stage's",
+          sections=("slip",), inputs=("biaxial", "voidcells", "slip"), compute="pipeline.study:band_clipping",
+          code=("pipeline/study.py", "stages/slip.py", "stages/voidcells.py", "pipeline/voidcells") + _COMMON,
+          extra_folder="study_band_clipping"),
 ]

@@ -35,7 +35,8 @@ SERIES_META = {
     "n_contacts": ("1", "number of contacts"),
     "mean_overlap": ("m", "mean contact overlap"),
     "max_overlap": ("m", "largest contact overlap"),
-    **{k: ("J", k.replace("_", " ") + " (cumulative since the start of the stage)" if "work" in k or "dissipation" in k
+    **{k: ("J", k.replace("_", " ") + " (cumulative, carried over from the stages before: this stage's share is "
+                "the change from the first record)" if "work" in k or "dissipation" in k
            else k.replace("_", " ") + " energy stored") for k in ENERGY_TERMS},
 }
 

@@ -22,7 +22,8 @@ import xarray as xr
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
 from pipeline.graph import StageError, StageOutput
-from pipeline.voidcells import LEFT, RIGHT, band_orientation, slip_field, slip_statistics, velocity_gradients
+from pipeline.voidcells import (CONVENTIONS, LEFT, RIGHT, band_orientation, slip_field, slip_statistics,
+                               velocity_gradients)
 from stages.voidcells import load_pair_cells
 
 STAGE_LABELS = ("initial loading", "peak", "softening")
@@ -121,7 +122,8 @@ def pair_slip(cfg: PipelineConfig, voidcells: xr.Dataset, biaxial: xr.Dataset, p
     for sense, mode in MODES.items():
         st = slip_statistics(phi[mode], cells.area)
         angle, unc, d = band_orientation(cells, phi[mode], h1, pixel=cfg.slip.band_pixel,
-                                         null_samples=cfg.slip.band_null_samples, return_details=True)
+                                         null_samples=cfg.slip.band_null_samples,
+                                         clip_quantile=cfg.slip.band_clip_quantile, return_details=True)
         out[sense] = {"phi": phi[mode], "stats": st, "angle": float(angle), "angle_unc": float(unc),
                       "angle_p": float(d.get("p", np.nan)), "contrast": float(d["contrast"])}
     return out
@@ -144,13 +146,16 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         "stage_pair": var(("stage",), chosen, "1", "pair nearest the target after the previous stage's"),
         "stage_strain": var(("stage",), pair_eps[chosen], "1", "eps22 of the chosen pair"),
         "face_lbar": var(("face", "row", "col"), np.concatenate([r["lbar"] for r in results]), "1",
-                         "void-cell displacement gradient increment over the pair"),
+                         "void-cell displacement gradient increment over the pair, Lbar[i, j] = d du_i / d x_j "
+                         "(extension positive, unlike the conventions attribute's stress and strain)"),
     }
     for sense in MODES:
         v[f"phi_{sense}"] = var(("face",), np.concatenate([r[sense]["phi"] for r in results]), "1",
-                                f"{sense} slip Phi = Lbar : Phi(beta) / |Dbar| (Eq. 4.1)")
+                                f"{sense} slip phi = Lbar : Phi(beta, {'+' if MODES[sense] == 'plus' else '-'}) "
+                                f"/ |Dbar| (Eq. 4.1)")
         v[f"band_angle_{sense}"] = var(("pair",), [r[sense]["angle"] for r in results], "degree",
-                                       f"orientation of the dominant band of {sense} slip, from the x axis")
+                                       f"orientation of the dominant band of {sense} slip, from the x axis "
+                                       f"(phi clipped to +/- its {cfg.slip.band_clip_quantile:g} quantile of |phi|)")
         v[f"band_angle_uncertainty_{sense}"] = var(("pair",), [r[sense]["angle_unc"] for r in results], "degree",
                                                    "standard error of the band angle (+) the wave-vector "
                                                    "lattice's resolution")
@@ -162,12 +167,15 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         for key, units in (("mean", "1"), ("negative_area_fraction", "1"), ("top_share", "1")):
             v[f"{key}_{sense}"] = var(("pair",), [r[sense]["stats"][key] for r in results], units,
                                       f"{key.replace('_', ' ')} of {sense} slip (area-weighted)")
-    ds = xr.Dataset(v, coords={"stage": var(("stage",), list(STAGE_LABELS), "1", "loading stage")})
+    ds = xr.Dataset(v, coords={"stage": var(("stage",), list(STAGE_LABELS), None, "loading stage")})
     ds.attrs.update({"title": "slip fields in the void cells", "beta_deg": cfg.slip.beta_deg,
                      "normalisation": "|Dbar| = Frobenius norm of sym(dH H1^-1) over the same increment",
                      "left_mode": LEFT, "right_mode": RIGHT,
                      "pair_rule": "snapshot pairs on a regular strain grid; each stage takes the nearest pair "
-                                  "after the previous stage's"})
+                                  "after the previous stage's",
+                     **{f"convention_{k}": CONVENTIONS[k] for k in
+                        ("slip_left", "slip_right", "gradient", "top_share", "negative_area_fraction",
+                         "band_orientation")}})
     metrics = {"sum_rule_residual_max": float(ds.sum_rule_residual.max()), **reference_angles(b),
                "stage_pairs_distinct": len(set(chosen)) == len(chosen), "stage_pair_warnings": len(problems)}
     for s_i, label in enumerate(("a_initial_loading", "b_peak", "c_softening")):

@@ -12,7 +12,7 @@ import xarray as xr
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
 from pipeline.graph import StageOutput
-from pipeline.voidcells import VoidCells, extract_void_cells
+from pipeline.voidcells import CONVENTIONS, VoidCells, extract_void_cells
 
 INVARIANTS = {
     "n_vertices": ("1", "discs in the pruned particle graph"),
@@ -87,7 +87,8 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds = xr.Dataset(v)
     ds.attrs.update({"title": "void cells of the particle graph",
                      "method": "Kuhn (1997) / Bagi (1996): contacts -> crossings resolved -> rattlers and pendants "
-                               "pruned -> largest component -> counter-clockwise face walk on the torus"})
+                               "pruned -> largest component -> counter-clockwise face walk on the torus",
+                     **{f"convention_{k}": CONVENTIONS[k] for k in ("crossings", "pruning", "valence")}})
     inv = {k: np.array([c.invariants[k] for c in cells]) for k in INVARIANTS}
     metrics = {
         "pairs": int(n_pairs),

@@ -30,7 +30,8 @@ Conventions
   -beta: RIGHT slip.  ``LEFT == "plus"``, ``RIGHT == "minus"``.
 * Statistics: ``top_share`` = sum of A|phi| over the ceil(0.1 F) cells with the largest
   |phi|, divided by sum of A|phi| over all cells.
-* Bands (``bands``): power spectrum of a nearest-centroid raster of the periodic cell;
+* Bands (``bands``): phi optionally clipped to a quantile of |phi|; power spectrum of a nearest-centroid raster
+  of the periodic cell;
   angle of the angular-spectrum peak (degrees from x, in (-90, 90]); uncertainty = its
   standard error by a parametric bootstrap (+ lattice resolution); significance p against
   isotropic spectra of the same radial profile.
@@ -51,12 +52,13 @@ CONVENTIONS = {
     "top_share": ("sum of A|phi| over the ceil(0.1 F) cells with the largest |phi| / "
                   "sum of A|phi| over all F cells"),
     "negative_area_fraction": "sum of A over cells with phi < 0 / sum of A",
-    "band_orientation": ("peak of the angular power spectrum (1 deg bins, 4 deg Gaussian smoothing) "
+    "band_orientation": ("phi clipped to +/- the slip.band_clip_quantile quantile of |phi|; peak of the angular "
+                         "power spectrum (1 deg bins, 4 deg Gaussian smoothing) "
                          "of a nearest-centroid raster of phi on the periodic cell, wavelengths >= 3 "
                          "mean cell sizes; refined by a background-subtracted doubled-angle mean "
                          "within +/-20 deg; angle of the bands from the x axis, CCW, in (-90, 90]; "
                          "uncertainty = the angle's standard error (parametric bootstrap: mode powers "
-                         "times Exp(1), 200 resamples) (+) half the wave-vector lattice spacing at the peak "
+                         "times Gamma(2, 1/2), 200 resamples) (+) half the wave-vector lattice spacing at the peak "
                          "wave number, in quadrature; significance p = the angular contrast against isotropic "
                          "spectra with the same shell-mean powers"),
     "crossings": ("of each pair of crossing branch segments the contact with the smaller overlap "

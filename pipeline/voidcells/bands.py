@@ -2,6 +2,9 @@
 
 Method (fixed here, stated in the artefacts):
 
+0. Clipping (``clip_quantile`` < 1): phi is clipped to +/- the ``clip_quantile`` quantile of |phi| (as Fig. 5's
+   colour scale is), so that the angle is that of the band pattern and not that of the arrangement of the few most
+   extreme cells: in the paper run, at softening, 0.5 % of the cells turned the left-slip angle from 45 to 67 deg.
 1. Raster: the periodic cell is sampled on an n1 x n2 grid of fractional coordinates
    (pixel centres), n_i chosen so that pixels are about ``pixel`` mean cell sizes
    (``h = sqrt(det H / F)``) across; every pixel takes the value of the void cell whose
@@ -82,12 +85,13 @@ def _raster_index(centroid, cell, shape):
 def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=None,
                      lambda_max=None, smooth_deg: float = 4.0, window_deg: float = 20.0,
                      angle_range=None, null_samples: int = 0, bootstrap: int = 200,
-                     return_details: bool = False):
+                     clip_quantile: float = 1.0, return_details: bool = False):
     """Orientation (deg, in (-90, 90]) of the dominant band structure of ``phi``.
 
     ``cells`` is a VoidCells (or anything with ``centroid`` and ``area``); ``phi`` (F,).
     ``angle_range=(lo, hi)`` restricts the peak search to band angles in [lo, hi]
-    (e.g. (0, 90) for the "/" family).  Returns ``(angle, uncertainty)`` (the standard
+    (e.g. (0, 90) for the "/" family).  ``clip_quantile`` in (0, 1]: phi clipped to +/- that quantile of |phi|
+    first (1: not clipped).  Returns ``(angle, uncertainty)`` (the standard
     error and the lattice resolution in quadrature, deg) and, with ``return_details``, a
     third item: a dict with the raster, the angular spectrum, the peak wavelength, its
     width, the standard error, the resolution, the contrast and (with ``null_samples``)
@@ -100,6 +104,11 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
     F = len(p)
     if len(cen) != F:
         raise ValueError("phi must have one value per void cell")
+    if not 0 < clip_quantile <= 1:
+        raise ValueError(f"clip_quantile must lie in (0, 1], got {clip_quantile}")
+    if F and clip_quantile < 1:
+        limit = float(np.quantile(np.abs(p), clip_quantile))
+        p = np.clip(p, -limit, limit)
     if F == 0 or np.ptp(p) == 0:
         raise ValueError("phi is constant: no band structure")
     detH = abs(np.linalg.det(H))

@@ -28,6 +28,14 @@ class TestWrite:
         with pytest.raises(ArtefactError, match="units"):
             _write(ds, tmp_path / "a.nc")
 
+    def test_text_needs_a_long_name_but_no_units_and_numbers_need_both(self, tmp_path):
+        _write(xr.Dataset(coords={"stage": var(("stage",), ["a", "b"], None, "loading stage")}), tmp_path / "t.nc")
+        for bad, what in ((var(("n",), [1.0, 2.0], None, "a length"), "x"),
+                          (xr.Variable(("n",), np.array(["a", "b"]), attrs={"units": "1"}), "x")):
+            with pytest.raises(ArtefactError, match="without units/long_name: x"):
+                _write(xr.Dataset({what: bad}), tmp_path / "b.nc")
+        assert not (tmp_path / "b.nc").exists()
+
     def test_crash_during_write_keeps_the_old_file(self, tmp_path, monkeypatch):
         path = tmp_path / "a.nc"
         _write(_ds(), path)

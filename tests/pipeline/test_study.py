@@ -225,3 +225,36 @@ class TestPool:
         with study._pool() as pool:
             fut = pool.submit(pow, 3, 4)
         assert fut.result(timeout=0) == 81
+
+
+class TestBandClipping:
+    """The band-clipping study on the golden smoke artefacts."""
+
+    def test_the_configured_quantile_is_the_stage_and_no_clipping_is_the_plain_estimate(self):
+        import io
+
+        import pandas as pd
+        import xarray as xr
+
+        from pipeline.golden import GOLDEN
+        from pipeline.voidcells import band_orientation
+        from stages.voidcells import load_pair_cells
+        cfg = load_config(ROOT / "configs" / "smoke.yaml")
+        inputs = {n: xr.load_dataset(GOLDEN / "smoke" / f"{n}.nc") for n in ("biaxial", "voidcells", "slip")}
+        out = study.band_clipping(cfg, inputs)
+        table = pd.read_csv(io.BytesIO(out.files["band_clipping.csv"]))
+        sl, vc, b = inputs["slip"], inputs["voidcells"], inputs["biaxial"]
+        assert len(table) == 2 * sl.sizes["pair"]
+        # the slip stage clips at slip.band_clip_quantile (0.98): the same angle (to the csv's 6 digits)
+        q = f"angle_q{cfg.slip.band_clip_quantile:g}"
+        np.testing.assert_allclose(table[q], table.stage_angle, rtol=1e-5, atol=1e-4)
+        assert out.metrics["clip_980_permille_beyond_uncertainty"] == 0
+        # q = 1: band_orientation on phi as it is, for the last pair's right slip
+        p = sl.sizes["pair"] - 1
+        off = vc.pair_face_offset.values
+        plain = band_orientation(load_pair_cells(vc, b, p), sl.phi_right.values[off[p]: off[p + 1]],
+                                 b.snapshot_cell.values[int(b.pair_first.values[p])], pixel=cfg.slip.band_pixel)[0]
+        row = table[(table.pair == p) & (table.sense == "right")].iloc[0]
+        assert row["angle_q1"] == pytest.approx(plain, abs=1e-4)
+        shifts = np.abs((table["angle_q1"] - table.stage_angle + 90) % 180 - 90)
+        assert out.metrics["clip_1000_permille_beyond_uncertainty"] == int((shifts > table.stage_uncertainty).sum())

@@ -65,6 +65,28 @@ class TestPeriodicOriginInvariance:
         assert max(np.abs(a[k] - c[k]).max() for k in a) < 1e-9 * scale
 
 
+class TestLeftAndRight:
+    def test_left_slip_is_the_plus_mode_of_the_design_on_every_pair(self, smoke_results):
+        """phi_left / phi_right in slip.nc against Lbar : Phi(beta, +/-) / |Dbar| written out from the design's
+        matrices (void-cells.md section 4), |Dbar| from the biaxial artefact's own cells: the stage's left is
+        the plus mode, its right the minus mode (the sense of each is tests/voidcells/test_slip.py's)."""
+        root = smoke_results[0] / "smoke"
+        b, vc, sl = (xr.load_dataset(root / f"{n}.nc") for n in ("biaxial", "voidcells", "slip"))
+        c = s = np.sqrt(0.5)  # beta = 45 deg
+        plus = np.array([[c * s, -c * c], [s * s, -c * s]])
+        minus = np.array([[c * s, c * c], [-s * s, -c * s]])
+        off = vc.pair_face_offset.values
+        for p in range(sl.sizes["pair"]):
+            h1, h2 = (b.snapshot_cell.values[int(b[k].values[p])] for k in ("pair_first", "pair_second"))
+            lcell = (h2 - h1) @ np.linalg.inv(h1)
+            dnorm = np.linalg.norm(0.5 * (lcell + lcell.T))
+            lbar = sl.face_lbar.values[off[p]: off[p + 1]]
+            for name, mode in (("phi_left", plus), ("phi_right", minus)):
+                expected = np.einsum("fij,ij->f", lbar, mode) / dnorm
+                np.testing.assert_allclose(sl[name].values[off[p]: off[p + 1]], expected, rtol=1e-12,
+                                           atol=1e-12 * np.abs(expected).max(), err_msg=f"{name}, pair {p}")
+
+
 class TestReferenceAngles:
     def test_mohr_coulomb_and_roscoe_from_analytic_curves(self):
         from stages.slip import reference_angles
@@ -77,6 +99,8 @@ class TestReferenceAngles:
         assert a["friction_angle_peak_deg"] == pytest.approx(30.0, abs=1e-6)
         assert a["mohr_coulomb_angle_deg"] == pytest.approx(60.0, abs=1e-6)
         assert a["dilatancy_angle_peak_deg"] == pytest.approx(np.degrees(np.arcsin(0.25)), abs=1e-6)
+        assert a["dilatancy_rate_peak"] == pytest.approx(2 / 3, abs=1e-9)
+        assert a["roscoe_angle_deg"] == pytest.approx(45 + np.degrees(np.arcsin(0.25)) / 2, abs=1e-6)
 
 
 class TestDilatancyRate:

@@ -78,11 +78,47 @@ class TestBandOrientation:
     def test_any_angle(self, cells, theta):
         L = np.sqrt(np.linalg.det(cells.cell))
         ang, unc = band_orientation(cells, stripes(cells, theta, L / 6))
-        assert angdiff(ang, theta) <= unc
+        assert angdiff(ang, theta) <= unc < 10  # and an uncertainty that says something
 
     def test_constant_field_raises(self, cells):
         with pytest.raises(ValueError):
             band_orientation(cells, np.ones(cells.n_faces))
+
+
+class TestClipping:
+    """1 % of the cells, on a line at -40 deg, far out (30 against stripes of amplitude 1 at 30 deg): they set the
+    raw field's angle; clipped to its 98th or 99th percentile of |phi| the stripes' angle comes back."""
+
+    @staticmethod
+    def _stripes_and_a_line_of_extremes(c):
+        L = np.sqrt(np.linalg.det(c.cell))
+        phi = stripes(c, 30.0, L / 5) + 0.5 * np.random.default_rng(8).standard_normal(c.n_faces)
+        t = np.deg2rad(-40.0)
+        centred = np.mod(c.centroid @ np.linalg.inv(c.cell).T, 1.0) @ c.cell.T - c.cell.sum(axis=1) / 2
+        line = np.argsort(np.abs(centred @ np.array([-np.sin(t), np.cos(t)])))[: c.n_faces // 100]
+        with_line = phi.copy()
+        with_line[line] = 30.0
+        return phi, with_line
+
+    def test_a_few_extreme_cells_set_the_raw_angle(self, cells):
+        _, phi = self._stripes_and_a_line_of_extremes(cells)
+        ang, unc = band_orientation(cells, phi)
+        assert angdiff(ang, -40.0) <= unc and angdiff(ang, 30.0) > 3 * unc
+
+    @pytest.mark.parametrize("q", [0.98, 0.99])
+    def test_clipped_the_bands_angle_comes_back(self, cells, q):
+        plain, phi = self._stripes_and_a_line_of_extremes(cells)
+        ang, unc = band_orientation(cells, phi, clip_quantile=q)
+        assert angdiff(ang, 30.0) <= unc < 10
+        # the clipped field is the plain one but for the line's cells: the same angle to a small part of unc
+        assert angdiff(ang, band_orientation(cells, plain, clip_quantile=q)[0]) < 0.2 * unc
+
+    def test_quantile_one_is_no_clipping_and_out_of_range_is_refused(self, cells):
+        _, phi = self._stripes_and_a_line_of_extremes(cells)
+        assert band_orientation(cells, phi, clip_quantile=1.0) == band_orientation(cells, phi)
+        for q in (0.0, 1.5):
+            with pytest.raises(ValueError, match="clip_quantile"):
+                band_orientation(cells, phi, clip_quantile=q)
 
 
 class TestRasterize:

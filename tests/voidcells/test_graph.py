@@ -1,7 +1,7 @@
 """Tests of pipeline.voidcells.graph: canonical contacts, crossings, pruning."""
 import numpy as np
 
-from pipeline.voidcells.graph import (canonical_contacts, find_crossings, prune_graph,
+from pipeline.voidcells.graph import (branch_vectors, canonical_contacts, find_crossings, prune_graph,
                                       resolve_crossings)
 
 from ._packings import contacts, random_packing, square_lattice
@@ -86,6 +86,24 @@ class TestResolveCrossings:
         r[0] = 0.53  # now 0-5 has the larger overlap: 1-4 goes
         alive, n = resolve_crossings(x, r, H, p, q, S)
         assert n == 1 and [(a, b) for a, b, k in zip(p, q, alive) if not k] == [(1, 4)]
+
+    def test_a_tie_drops_the_larger_canonical_index(self):
+        """Equal radii: the two diagonals have the same overlap; of (0, 5) and (1, 4), canonically sorted in that
+        order, (1, 4) has the larger index and goes. Numbered the other way round, the other diagonal goes."""
+        x, r, H, ci, cj, cs = TestFindCrossings._square_with_diagonals(None)
+        p, q, S = canonical_contacts(ci, cj, cs)
+        b = branch_vectors(x, H, p, q, S)
+        pair = [k for k, (a, c) in enumerate(zip(p, q)) if (a, c) in ((0, 5), (1, 4))]
+        overlaps = r[p[pair]] + r[q[pair]] - np.hypot(b[pair, 0], b[pair, 1])
+        assert overlaps[0] == overlaps[1]  # an exact tie
+        alive, n = resolve_crossings(x, r, H, p, q, S)
+        assert n == 1 and [(a, c) for a, c, k in zip(p, q, alive) if not k] == [(1, 4)]
+        swap = np.arange(len(x))
+        swap[[0, 1]] = [1, 0]  # discs 0 and 1 trade numbers: the diagonals become (1, 5) and (0, 4)
+        inv = np.argsort(swap)
+        p2, q2, S2 = canonical_contacts(swap[ci], swap[cj], cs)
+        alive, n = resolve_crossings(x[inv], r[inv], H, p2, q2, S2)
+        assert n == 1 and [(a, c) for a, c, k in zip(p2, q2, alive) if not k] == [(1, 5)]
 
     def test_no_crossings_keeps_everything(self):
         x, r, H, ci, cj, cs = random_packing(150, 1)
