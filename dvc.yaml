@@ -24,8 +24,6 @@ stages:
       - contact.normal_damping
       - contact.tangential_damping
       - integration.dt
-      - integration.max_dt_fraction
-      - integration.allow_unstable_dt
       - integration.skin_ratio
       - integration.track_energy
       - packing.initial_solid_fraction
@@ -69,8 +67,6 @@ stages:
       - contact.tangential_damping
       - contact.local_damping
       - integration.dt
-      - integration.max_dt_fraction
-      - integration.allow_unstable_dt
       - integration.skin_ratio
       - integration.track_energy
       - consolidation.confining_stress
@@ -114,8 +110,6 @@ stages:
       - contact.tangential_damping
       - contact.local_damping
       - integration.dt
-      - integration.max_dt_fraction
-      - integration.allow_unstable_dt
       - integration.skin_ratio
       - integration.track_energy
       - consolidation.confining_stress

@@ -4,7 +4,7 @@ Exit codes: 0 success, 1 ``diff`` found differences (or ``dvc-yaml --check`` fou
 stale), 2 bad input (config, missing or damaged artefact, unknown stage), 3 a simulation
 stopped because it went unstable, 4 a stage could not finish with the config given (no
 equilibrium within its step budget, discs that cannot be placed: the message names the
-setting), 130 interrupted by Ctrl-C (SIGINT), 143 by SIGTERM.
+setting), 130 interrupted by Ctrl-C (SIGINT), 143 by SIGTERM, 141 the output's reader closed it (``| head``).
 """
 from __future__ import annotations
 
@@ -16,6 +16,17 @@ import sys
 from pathlib import Path
 
 DEFAULT_CONFIG = "configs/paper.yaml"
+#: errors of writing a file even where the error names none
+_WRITE_ERRNOS = {errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EPERM, errno.EDQUOT, errno.ENOTDIR, errno.EISDIR}
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's own flush at exit does not raise into a closed pipe again."""
+    import os
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # no file descriptor behind stdout (a test's capture)
+        pass
 
 
 def _tolerance(text: str) -> float:
@@ -108,6 +119,10 @@ def _cmd_status(args) -> int:
 def _cmd_metrics(args) -> int:
     graph = _graph(args)
     m = graph.metrics()
+    if not m:
+        print(f"no metrics in {graph.folder} yet: run `python -m pipeline all` (with the same --config/--results)",
+              file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(m, indent=2, sort_keys=True))
         return 0
@@ -182,7 +197,13 @@ def main(argv: list[str] | None = None) -> int:
         except (ConfigError, ArtefactError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        except BrokenPipeError:  # `... | head` closed our output: stop quietly, as a killed writer would
+            _silence_stdout()
+            return 128 + signal.SIGPIPE
         except OSError as exc:
+            if exc.filename is None and exc.errno not in _WRITE_ERRNOS:  # not a file's: a connection, say
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
             where = exc.filename or "the results folder"
             hint = ("the disk is full: free space and re-run; finished artefacts are intact"
                     if exc.errno == errno.ENOSPC else "choose a writable --results folder")

@@ -203,6 +203,11 @@ class PipelineConfig(Section):
             raise ValueError("contact.kt_over_kn = 0 leaves friction nothing to act through (no tangential "
                              "spring): set kt_over_kn > 0, or contact.friction and "
                              "consolidation.compaction_friction to 0")
+        if self.consolidation.confining_stress < self.packing.pressure:  # e.g. 3 for 3 MPa
+            raise ValueError(
+                f"consolidation.confining_stress = {self.consolidation.confining_stress:g} Pa is below "
+                f"packing.pressure = {self.packing.pressure:g} Pa: the consolidation would have to unload the packing "
+                f"(give both in Pa, the paper's 3.0e6 and 2.5e5), or lower packing.pressure below it")
         lo, hi = achievable_cu(s.d_min_ratio, s.d_max_ratio, s.grading_weighting)
         if not lo < s.uniformity_coefficient < hi:
             raise ValueError(
@@ -241,13 +246,29 @@ class PipelineConfig(Section):
 
 # ---------------------------------------------------------------------------- loading
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (plain YAML keeps the last silently, so a
+    second ``scene:`` block would drop the first one's fields)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {seen[key] + 1}): give it once, merging the "
+                    "two", key_node.start_mark)
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_yaml_mapping(path: Path, what: str = "config file", example: str = "configs/paper.yaml",
                       top: str = "sections") -> dict[str, Any]:
     """A YAML file whose top level is a mapping; ConfigError for a missing file, bad syntax or another shape."""
     if not path.is_file():
         raise ConfigError(f"{what} not found: {path} (give an existing YAML file, e.g. {example})")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ConfigError(f"YAML syntax error in {path}: {exc}") from None
     if data is None:

@@ -65,7 +65,7 @@ def _attr_equal(x, y) -> bool:
 
 
 def _short(v, n: int = 80) -> str:
-    s = repr(v)
+    s = repr(v.item() if isinstance(v, np.generic) else v)  # 2.5, not np.float64(2.5)
     return s if len(s) <= n else s[: n - 3] + "..."
 
 

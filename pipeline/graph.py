@@ -43,6 +43,17 @@ class StageError(RuntimeError):
     that cannot be placed): the message says which setting to change. The CLI prints it and exits with 4."""
 
 
+def _metrics_problem(path: Path) -> list[str]:
+    """[] if ``path`` holds a JSON object, else the one reason its stage is stale."""
+    if not path.is_file():
+        return [f"metrics file {path.name} is missing"]
+    try:
+        ok = isinstance(json.loads(path.read_text()), dict)
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        ok = False
+    return [] if ok else [f"metrics file {path.name} is unreadable"]
+
+
 @dataclass
 class StageOutput:
     """What a stage's compute returns: one dataset, small metrics, optional extra files."""
@@ -212,6 +223,8 @@ class Graph:
                 reasons.append(f"file {self.stages[name].extra_folder}/{rel} is missing")
             elif sha256_file(f) != h:
                 reasons.append(f"file {self.stages[name].extra_folder}/{rel} was modified")
+        if not reasons:  # its content is not checked: git may hold another run's, differing in wall_time_s only
+            reasons += _metrics_problem(self.metrics_path(name))
         return ("stale", reasons) if reasons else ("fresh", [])
 
     # ---------------------------------------------------------------- running
@@ -234,7 +247,7 @@ class Graph:
             if state == "fresh" and not (force and name == target):
                 self.log(f"[{name}] fresh, skipped")
                 continue
-            why = "; ".join(reasons[:3]) + (" ..." if len(reasons) > 3 else "")
+            why = "; ".join(reasons[:3]) + (" ..." if len(reasons) > 3 else "") or "forced (--force)"
             if self._restore_shared(name):
                 self.log(f"[{name}] {state}: {why} -> copied from the shared cache")
                 continue
@@ -342,9 +355,13 @@ class Graph:
         return True
 
     def metrics(self) -> dict[str, dict[str, Any]]:
+        """Every stage's metrics that exist; ArtefactError for a damaged file (its stage re-runs: ``status``)."""
         out = {}
         for name in self.order:
             p = self.metrics_path(name)
             if p.is_file():
+                problem = _metrics_problem(p)
+                if problem:
+                    raise ArtefactError(f"{problem[0]}: {p} (`python -m pipeline all` re-runs {name} and rewrites it)")
                 out[name] = json.loads(p.read_text())
         return out

@@ -7,21 +7,23 @@ from pipeline.graph import Stage
 
 _COMMON = ("pipeline/artefacts.py", "stages/common.py")
 _ENGINE = ("pipeline/dem",)
+#: fields only the config's own validation reads (the time-step limit): changing them re-runs nothing
+_VALIDATION_ONLY = ("integration.max_dt_fraction", "integration.allow_unstable_dt")
 
 STAGES: list[Stage] = [
     Stage("packing", "grading fit and frictionless compaction of a random gas into a dense packing",
           sections=("scene", "contact", "integration", "packing"), inputs=(),
           compute="stages.packing:compute",
           code=("stages/packing.py", "pipeline/grading.py") + _COMMON + _ENGINE,
-          exclude=("contact.friction", "contact.local_damping")),  # compaction is frictionless, own damping
+          exclude=("contact.friction", "contact.local_damping") + _VALIDATION_ONLY),  # frictionless, own damping
     Stage("consolidation", "isotropic consolidation to the confining stress, then equilibrium with friction",
           sections=("scene", "contact", "integration", "consolidation"), inputs=("packing",),
           compute="stages.consolidation:compute",
-          code=("stages/consolidation.py",) + _COMMON + _ENGINE),
+          code=("stages/consolidation.py",) + _COMMON + _ENGINE, exclude=_VALIDATION_ONLY),
     Stage("biaxial", "constant-rate axial compression with sigma11 held by a servo; time series and snapshots",
           sections=("scene", "contact", "integration", "consolidation", "biaxial"), inputs=("consolidation",),
           compute="stages.biaxial:compute",
-          code=("stages/biaxial.py",) + _COMMON + _ENGINE),
+          code=("stages/biaxial.py",) + _COMMON + _ENGINE, exclude=_VALIDATION_ONLY),
     Stage("voidcells", "particle graph and void cells of each snapshot pair's first snapshot",
           sections=("voidcells",), inputs=("biaxial",),
           compute="stages.voidcells:compute",

@@ -130,7 +130,7 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
                     and m["unbalanced_force_ratio"] <= unbalanced_tol
                     and (kinetic_tol is None or kinetic <= kinetic_tol * max(elastic, 1e-300)))
 
-    progress = Progress(label, max_steps)
+    progress = Progress(label, max_steps, budget=True)
     chunk = max_steps if chunk_steps is None else max(check_every, chunk_steps // check_every * check_every)
     steps = steps_done
     while steps < max_steps:
@@ -144,6 +144,8 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
         if on_chunk is not None:
             on_chunk(steps)
     m = sim.measure()
+    section = label.split(":")[0]  # "packing", "consolidation: compaction": the config section of the budget
     raise StageError(
         f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
-        f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise max_steps or the servo gain")
+        f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise {section}.max_steps or "
+        f"{section}.servo_gain")

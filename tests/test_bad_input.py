@@ -103,7 +103,7 @@ class TestStageErrors:
         r = cli("run", "packing", "--config", "configs/smoke.yaml", "--set", "packing.max_steps=100",
                 "--set", "packing.check_every=50", "--results", str(results))
         assert r.returncode == 4, r.stderr
-        assert "error: [packing] no equilibrium after 100 steps" in r.stderr and "raise max_steps" in r.stderr
+        assert "error: [packing] no equilibrium after 100 steps" in r.stderr and "raise packing.max_steps or packing.servo_gain" in r.stderr
         assert "Traceback" not in r.stderr
         assert snapshot(results) == before
 

@@ -36,11 +36,29 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 
 
+def _at_least(lowest, kind=int):
+    """An argparse type: a number of ``kind`` >= ``lowest`` (> 0 for lowest 0.0); argparse exits with 2 else."""
+    import argparse
+
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'a whole number' if kind is int else 'a number'}") \
+                from None
+        if kind is float and not (0 < value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
+        if kind is int and value < lowest:
+            raise argparse.ArgumentTypeError(f"{text} must be at least {lowest}")
+        return value
+    return parse
+
+
 def add_arguments(parser) -> None:
-    parser.add_argument("--particles", type=int, default=4000, help="number of discs N (default 4000)")
-    parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
-    parser.add_argument("--warmup", type=int, default=200, help="untimed steps first (default 200)")
-    parser.add_argument("--threads", type=int, default=1, help="numba threads (default 1)")
+    parser.add_argument("--particles", type=_at_least(16), default=4000, help="number of discs N (default 4000)")
+    parser.add_argument("--steps", type=_at_least(1), default=2000, help="timed steps (default 2000)")
+    parser.add_argument("--warmup", type=_at_least(0), default=200, help="untimed steps first (default 200)")
+    parser.add_argument("--threads", type=_at_least(1), default=1, help="numba threads (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--vs-lammps", action="store_true", help="also run the scene in LAMMPS (1 process)")
     parser.add_argument("--config", default=str(ROOT / "configs" / "paper.yaml"), help="config (paper)")
@@ -49,7 +67,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-sort", action="store_true",
                         help="keep the particle order of the packing (the packing stage's numbering: placement order "
                              "below packing.morton_numbering_min_particles discs, a Morton curve's from there on)")
-    parser.add_argument("--skin", type=float, default=None, metavar="RATIO",
+    parser.add_argument("--skin", type=_at_least(0.0, float), default=None, metavar="RATIO",
                         help="Verlet skin / d50 for both codes (default: the config's integration.skin_ratio)")
     parser.add_argument("--prefetch", choices=("auto", "on", "off"), default="auto",
                         help="software prefetch in the pair loop: auto (from kernels.PREFETCH_MIN_PARTICLES "
@@ -78,7 +96,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--numbering", action="store_true",
                         help="time the scene's discs numbered along a Morton curve, as packed, and in a random "
                              "numbering (what a placement at random gives) in one process, alternating (numbering.py)")
-    parser.add_argument("--repeats", type=int, default=3,
+    parser.add_argument("--repeats", type=_at_least(1), default=3,
                         help="best of this many timed runs of --steps steps (3): ours continues the same run, "
                              "LAMMPS reruns the scene; with --vs-lammps the two alternate, so both see the same "
                              "machine load")
@@ -261,17 +279,17 @@ def loading_control(cfg):
 
 def bench_config(args):
     """The config of --config, with --skin (if given) as its integration.skin_ratio, validated as the config's
-    own field is (ValueError naming --skin)."""
+    own field is (ConfigError naming --skin)."""
     from pydantic import ValidationError
 
-    from pipeline.config import load_config
+    from pipeline.config import ConfigError, load_config
     cfg = load_config(args.config)
     if getattr(args, "skin", None) is None:
         return cfg
     try:
         integ = type(cfg.integration).model_validate({**cfg.integration.model_dump(), "skin_ratio": args.skin})
     except ValidationError as exc:
-        raise ValueError(f"--skin {args.skin}: {exc.errors()[0]['msg']} (a Verlet skin in units of d50, "
+        raise ConfigError(f"--skin {args.skin}: {exc.errors()[0]['msg']} (a Verlet skin in units of d50, "
                          f"e.g. 0.07)") from None
     return cfg.model_copy(update={"integration": integ})
 
@@ -364,9 +382,11 @@ def main(args) -> int:
         print("bench: --prefetch cannot be combined with --specialisation (that table compares builds without "
               "prefetch); drop one of them", file=sys.stderr)
         return 2
-    if args.repeats < 1:
-        print(f"bench: --repeats must be at least 1 (got {args.repeats})", file=sys.stderr)
-        return 1
+    import numba
+    if args.threads > numba.config.NUMBA_NUM_THREADS:
+        print(f"bench: --threads {args.threads} is more than this machine's {numba.config.NUMBA_NUM_THREADS} "
+              "(numba's NUMBA_NUM_THREADS)", file=sys.stderr)
+        return 2
     modes = [m for m, on in (("--scaling", args.scaling), ("--specialisation", args.specialisation),
                              ("--against", bool(args.against)), ("--speedup", args.speedup),
                              ("--numbering", args.numbering), ("--phases", args.phases)) if on]
@@ -389,9 +409,17 @@ def main(args) -> int:
         print("bench: --phases times the serial build (one thread): drop --threads", file=sys.stderr)
         return 2
     if args.scaling or args.phases:
-        from pipeline.bench.scaling import DEFAULT_SIZES
+        from pipeline.bench.scaling import DEFAULT_SIZES, parse_sizes
         if args.sizes is None:
             args.sizes = DEFAULT_SIZES
+        try:
+            parse_sizes(args.sizes)
+        except ValueError as exc:
+            print(f"bench: {exc}", file=sys.stderr)
+            return 2
+    if not Path(args.config).is_file():
+        print(f"bench: no config file {args.config} (--config)", file=sys.stderr)
+        return 2
     if args.scaling:
         from pipeline.bench.scaling import bench_scaling as measure, print_scaling as report
     elif args.phases:
@@ -406,8 +434,12 @@ def main(args) -> int:
         from pipeline.bench.numbering import bench_numbering as measure, print_numbering as report
     else:
         measure, report = bench, _print_result
+    from pipeline.config import ConfigError
     try:
         res = measure(args, log=log)
+    except ConfigError as exc:  # the config, or an option that overrides it (--skin): bad input
+        print(f"bench: {exc}", file=sys.stderr)
+        return 2
     except (RuntimeError, FileNotFoundError, ValueError) as exc:
         print(f"bench: {exc}", file=sys.stderr)
         return 1

@@ -95,15 +95,32 @@ def test_prefetch_switch_picks_the_build(monkeypatch):
 def test_prefetch_with_specialisation_is_refused_before_any_work(capsys):
     p = argparse.ArgumentParser()
     add_arguments(p)
-    assert run.main(p.parse_args(["--specialisation", "--prefetch", "on", "--particles", "7"])) == 2
+    assert run.main(p.parse_args(["--specialisation", "--prefetch", "on", "--particles", "16"])) == 2
     assert "--prefetch cannot be combined with --specialisation" in capsys.readouterr().err
 
 
-def test_fewer_than_one_repeat_is_refused_before_any_work(capsys):
+@pytest.mark.parametrize("option, value, said", [
+    ("--repeats", "0", "0 must be at least 1"), ("--steps", "-5", "-5 must be at least 1"),
+    ("--threads", "0", "0 must be at least 1"), ("--particles", "5", "5 must be at least 16"),
+    ("--warmup", "-1", "-1 must be at least 0"), ("--steps", "ten", "'ten' is not a whole number"),
+    ("--skin", "0", "0 must be a finite number > 0"), ("--skin", "nan", "nan must be a finite number > 0")])
+def test_a_bad_number_is_refused_by_the_parser_with_exit_2(capsys, option, value, said):
     p = argparse.ArgumentParser()
     add_arguments(p)
-    assert run.main(p.parse_args(["--repeats", "0", "--particles", "7", "--config", "no-such.yaml"])) == 1
-    assert "--repeats must be at least 1 (got 0)" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        p.parse_args([option, value])
+    assert stop.value.code == 2
+    assert f"argument {option}: {said}" in capsys.readouterr().err
+
+
+def test_a_missing_config_and_too_many_threads_are_refused_before_any_work(capsys):
+    import numba
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert run.main(p.parse_args(["--config", "no-such.yaml"])) == 2
+    assert "no config file no-such.yaml (--config)" in capsys.readouterr().err
+    assert run.main(p.parse_args(["--threads", str(numba.config.NUMBA_NUM_THREADS + 1)])) == 2
+    assert "is more than this machine's" in capsys.readouterr().err
 
 
 def test_against_loads_the_engine_of_a_revision_as_its_own_package(tmp_path, monkeypatch):
@@ -144,10 +161,9 @@ def test_skin_option_overrides_the_configs_skin_for_both_codes():
 def test_a_bad_skin_is_refused_before_any_work(capsys):
     p = argparse.ArgumentParser()
     add_arguments(p)
-    for bad, why in (("0", "greater than 0"), ("3", "less than or equal to 2")):
-        assert run.main(p.parse_args(["--skin", bad, "--particles", "7"])) == 1
-        err = capsys.readouterr().err
-        assert f"--skin {float(bad)}" in err and why in err, err
+    assert run.main(p.parse_args(["--skin", "3", "--particles", "16"])) == 2  # past the config's bound
+    err = capsys.readouterr().err
+    assert "--skin 3.0" in err and "less than or equal to 2" in err, err
 
 
 class TestPruneBenchCache:

@@ -85,7 +85,7 @@ class TestCommandLine:
 
     def test_bad_sizes_are_refused_before_any_work(self, capsys):
         # the config does not exist: a run that got as far as loading it would fail with another message
-        assert self._main(["--scaling", "--sizes", "4000,0", "--config", "no-such.yaml"]) == 1
+        assert self._main(["--scaling", "--sizes", "4000,0", "--config", "no-such.yaml"]) == 2
         assert "--sizes: every size needs at least 2 discs (got 0)" in capsys.readouterr().err
 
     def test_other_modes_and_stray_sizes_are_refused(self, capsys):

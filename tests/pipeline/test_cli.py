@@ -143,3 +143,52 @@ class TestStopped:
         monkeypatch.setattr(bench, "main", stopped)
         assert cli_module.main(["bench"]) == rc
         assert capsys.readouterr().err.strip() == said
+
+
+class TestOSErrors:
+    """What the CLI says of an OSError depends on what failed: a file, a closed pipe, or a connection."""
+
+    def _raising(self, monkeypatch, exc):
+        from pipeline import bench
+
+        def fails(args):
+            raise exc
+        monkeypatch.setattr(bench, "main", fails)
+
+    def test_a_closed_output_pipe_stops_quietly_with_sigpipes_code(self, monkeypatch, capsys):
+        from pipeline import cli as cli_module
+        self._raising(monkeypatch, BrokenPipeError(32, "Broken pipe"))
+        assert cli_module.main(["bench"]) == 141
+        assert capsys.readouterr().err == ""
+
+    def test_a_connection_error_is_not_blamed_on_the_results_folder(self, monkeypatch, capsys):
+        from pipeline import cli as cli_module
+        self._raising(monkeypatch, OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s"))
+        assert cli_module.main(["bench"]) == 2
+        err = capsys.readouterr().err
+        assert "Timed out trying to connect" in err and "results folder" not in err
+
+    @pytest.mark.parametrize("exc, said", [
+        (OSError(28, "No space left on device"), "the disk is full"),
+        (PermissionError(13, "Permission denied", "/r/slip.nc"), "cannot write /r/slip.nc"),
+    ])
+    def test_a_failed_write_names_the_file_or_the_folder(self, monkeypatch, capsys, exc, said):
+        from pipeline import cli as cli_module
+        self._raising(monkeypatch, exc)
+        assert cli_module.main(["bench"]) == 2
+        assert said in capsys.readouterr().err
+
+
+def test_metrics_of_an_empty_results_folder_is_an_error_that_says_what_to_run(tmp_path, capsys):
+    from pipeline import cli as cli_module
+    assert cli_module.main(["metrics", "--config", "configs/smoke.yaml", "--results", str(tmp_path)]) == 2
+    assert f"no metrics in {tmp_path / 'smoke'} yet: run `python -m pipeline all`" in capsys.readouterr().err
+
+
+def test_diff_writes_numpy_scalars_as_plain_numbers():
+    import numpy as np
+    import xarray as xr
+
+    from pipeline.diff import diff_datasets
+    a, b = xr.Dataset(attrs={"peak": np.float64(2.5)}), xr.Dataset(attrs={"peak": np.float64(2.75)})
+    assert diff_datasets(a, b) == ["attribute peak: 2.5 != 2.75"]

@@ -66,7 +66,10 @@ BAD = [
     ("slip:\n  strains: [0.01]\n", "slip.strains"),
     ("- a\n- b\n", "top level must be a mapping"),
     ("scene: [unclosed\n", "YAML syntax error"),
+    ("scene:\n  seed: 2\nscene:\n  particles: 500\n", "duplicate key 'scene' \\(first on line 1\\)"),
+    ("scene:\n  seed: 2\n  seed: 3\n", "duplicate key 'seed' \\(first on line 2\\)"),
     ("extends: nowhere.yaml\n", "extends a missing file"),
+    ("consolidation:\n  confining_stress: 3\n", "consolidation.confining_stress = 3 Pa is below packing.pressure"),
 ]
 
 

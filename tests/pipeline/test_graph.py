@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.artefacts import SCHEMA_VERSION, var
+from pipeline.artefacts import SCHEMA_VERSION, ArtefactError, var
 from pipeline.config import build_config
 from pipeline.graph import Graph, Stage, StageOutput
 
@@ -122,6 +122,15 @@ class TestFreshness:
         run_all(make())
         assert CALLS == ["b"]
 
+    def test_a_forced_fresh_stage_says_so(self, scene):
+        make, _ = scene
+        run_all(make())
+        g = make()
+        said = []
+        g.log = said.append
+        g.run("a", force=True)
+        assert said[0] == "[a] fresh: forced (--force) -> running"
+
     def test_modified_artefact_is_detected_and_rerun(self, scene):
         make, _ = scene
         g = make()
@@ -148,6 +157,23 @@ class TestOutputs:
         assert CALLS == ["b"] and fig.read_bytes() == b"figure"
         fig.write_bytes(b"edited")
         assert g.status("b") == ("stale", ["file figs/fig.txt was modified"])
+
+    def test_a_deleted_or_damaged_metrics_file_makes_its_stage_stale(self, scene):
+        make, _ = scene
+        g = make()
+        run_all(g)
+        m = g.metrics_path("b")
+        m.unlink()
+        assert g.status("b") == ("stale", ["metrics file b.metrics.json is missing"])
+        m.write_text('{"a": 1')
+        assert g.status("b") == ("stale", ["metrics file b.metrics.json is unreadable"])
+        with pytest.raises(ArtefactError, match="metrics file b.metrics.json is unreadable: .* re-runs b"):
+            g.metrics()
+        CALLS.clear()
+        run_all(make())
+        assert CALLS == ["b"] and json.loads(m.read_text()) == g.metrics()["b"]
+        m.write_text('{"a": 2}')  # another run's numbers (git checkout): not checked, the stage stays fresh
+        assert g.status("b") == ("fresh", [])
 
     def test_files_of_an_earlier_config_are_removed(self, tmp_path):
         stages = [Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:compute_a", ()),
