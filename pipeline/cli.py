@@ -20,6 +20,17 @@ DEFAULT_CONFIG = "configs/paper.yaml"
 _WRITE_ERRNOS = {errno.ENOSPC, errno.EACCES, errno.EROFS, errno.EPERM, errno.EDQUOT, errno.ENOTDIR, errno.EISDIR}
 
 
+def _stdout_closed() -> bool:
+    """Whether stdout is a pipe whose reader has gone (poll reports an error on it); True where it cannot tell."""
+    import select
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poll.poll(0))
+    except (OSError, ValueError, AttributeError):  # no file descriptor (a test's capture), no poll
+        return True
+
+
 def _silence_stdout() -> None:
     """Point stdout at /dev/null, so that Python's own flush at exit does not raise into a closed pipe again."""
     import os
@@ -158,6 +169,37 @@ def _cmd_dvc_yaml(args) -> int:
     return 0
 
 
+def _dispatch(args) -> int:
+    """Run the command ``args`` names; its exit code."""
+    if args.command == "all":
+        return _cmd_run(args, [_stage_names()[-1]])
+    if args.command == "run":
+        return _cmd_run(args, [args.stage])
+    if args.command == "study":
+        return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
+    if args.command == "bench":
+        from pipeline import bench
+        return bench.main(args)
+    if args.command == "sweep":
+        from pipeline import sweep
+        return sweep.main(args)
+    if args.command == "status":
+        return _cmd_status(args)
+    if args.command == "path":
+        print(_graph(args).artefact_path(args.stage))
+        return 0
+    if args.command == "metrics":
+        return _cmd_metrics(args)
+    if args.command == "diff":
+        return _cmd_diff(args)
+    if args.command == "bless":
+        from pipeline.golden import bless
+        return bless(args.config)
+    if args.command == "dvc-yaml":
+        return _cmd_dvc_yaml(args)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     from pipeline import share_numba_cache
     share_numba_cache()  # before any stage imports numba: `all` and `dvc repro` reuse the tests' builds
@@ -168,38 +210,18 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     with terminate_as_interrupt():  # kill / a scheduler's SIGTERM stops a run as Ctrl-C does
         try:
-            if args.command == "all":
-                return _cmd_run(args, [_stage_names()[-1]])
-            if args.command == "run":
-                return _cmd_run(args, [args.stage])
-            if args.command == "study":
-                return _cmd_run(args, [f"study_{args.name}"], with_studies=True)
-            if args.command == "bench":
-                from pipeline import bench
-                return bench.main(args)
-            if args.command == "sweep":
-                from pipeline import sweep
-                return sweep.main(args)
-            if args.command == "status":
-                return _cmd_status(args)
-            if args.command == "path":
-                print(_graph(args).artefact_path(args.stage))
-                return 0
-            if args.command == "metrics":
-                return _cmd_metrics(args)
-            if args.command == "diff":
-                return _cmd_diff(args)
-            if args.command == "bless":
-                from pipeline.golden import bless
-                return bless(args.config)
-            if args.command == "dvc-yaml":
-                return _cmd_dvc_yaml(args)
+            rc = _dispatch(args)
+            sys.stdout.flush()  # here, not at exit: a reader gone before the flush is caught below
+            return rc
         except (ConfigError, ArtefactError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        except BrokenPipeError:  # `... | head` closed our output: stop quietly, as a killed writer would
-            _silence_stdout()
-            return 128 + signal.SIGPIPE
+        except BrokenPipeError as exc:
+            if _stdout_closed():  # `... | head` closed our output: stop quietly, as a killed writer would
+                _silence_stdout()
+                return 128 + signal.SIGPIPE
+            print(f"error: {exc}", file=sys.stderr)  # another pipe (a worker's): say so
+            return 2
         except OSError as exc:
             if exc.filename is None and exc.errno not in _WRITE_ERRNOS:  # not a file's: a connection, say
                 print(f"error: {exc}", file=sys.stderr)

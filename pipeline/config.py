@@ -154,8 +154,8 @@ class SlipConfig(Section):
                                    description="isotropic spectra drawn for each band's significance p (0: no test) [1]")
     band_clip_quantile: float = Field(
         0.98, gt=0.5, le=1.0,
-        description="phi clipped to +/- this quantile of |phi| before the band spectrum, as Fig. 5's colour scale "
-                    "is (1: not clipped) [1]")
+        description="phi clipped to +/- this quantile of |phi| before the band spectrum, so that a few extreme "
+                    "cells do not set the band angle (1: not clipped) [1]")
 
     @field_validator("strains")
     @classmethod
@@ -203,6 +203,11 @@ class PipelineConfig(Section):
             raise ValueError("contact.kt_over_kn = 0 leaves friction nothing to act through (no tangential "
                              "spring): set kt_over_kn > 0, or contact.friction and "
                              "consolidation.compaction_friction to 0")
+        late = [e for e in (self.slip.strains or ()) if e >= self.biaxial.final_axial_strain]
+        if late:
+            raise ValueError(f"slip.strains {self.slip.strains} ask for eps22 = {late[0]:g}, at or past "
+                             f"biaxial.final_axial_strain = {self.biaxial.final_axial_strain:g}: no snapshot pair lies "
+                             "there; lower the strains or raise final_axial_strain")
         if self.consolidation.confining_stress < self.packing.pressure:  # e.g. 3 for 3 MPa
             raise ValueError(
                 f"consolidation.confining_stress = {self.consolidation.confining_stress:g} Pa is below "
@@ -251,9 +256,14 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     second ``scene:`` block would drop the first one's fields)."""
 
     def construct_mapping(self, node, deep=False):
+        from collections.abc import Hashable
         seen = {}
         for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *anchor`: SafeLoader merges it, keys may repeat
+                continue
             key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, Hashable):  # SafeLoader says "found unhashable key" itself
+                continue
             if key in seen:
                 raise yaml.constructor.ConstructorError(
                     None, None, f"duplicate key {key!r} (first on line {seen[key] + 1}): give it once, merging the "

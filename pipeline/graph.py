@@ -342,7 +342,7 @@ class Graph:
             return False  # an entry from before stamps listed the files: which of its files are the stage's is unknown
         if sha256_file(entry / "artefact.nc") != stamp["sha256"] or any(
                 not (entry / "extra" / rel).is_file() or sha256_file(entry / "extra" / rel) != h
-                for rel, h in (files or {}).items()):
+                for rel, h in (files or {}).items()) or _metrics_problem(entry / "metrics.json"):
             self.log(f"[{name}] shared cache entry {entry} is damaged; recomputing")
             return False
         old_files = (self._stamp(name) or {}).get("files", {})
@@ -362,6 +362,7 @@ class Graph:
             if p.is_file():
                 problem = _metrics_problem(p)
                 if problem:
-                    raise ArtefactError(f"{problem[0]}: {p} (`python -m pipeline all` re-runs {name} and rewrites it)")
+                    raise ArtefactError(f"{problem[0]}: {p} (`python -m pipeline all`, with the same --config and "
+                                        f"--results, re-runs {name} and rewrites it)")
                 out[name] = json.loads(p.read_text())
         return out

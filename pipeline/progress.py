@@ -29,7 +29,7 @@ class Progress:
         self.last = now
         elapsed = now - self.t0
         if self.budget:
-            print(f"  [{self.label}] {done:.4g} {self.unit} (stops at equilibrium, at most {self.total:.4g})  "
+            print(f"  [{self.label}] {int(done)} {self.unit} (stops at equilibrium, at most {int(self.total)})  "
                   f"elapsed {elapsed:6.1f} s {note}", file=self.stream, flush=True)
             return
         frac = min(done / self.total, 1.0) if self.total > 0 else 1.0

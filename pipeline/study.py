@@ -30,7 +30,7 @@ import xarray as xr
 
 from pipeline.artefacts import var
 from pipeline.config import ConfigError, PipelineConfig, build_config
-from pipeline.graph import StageOutput
+from pipeline.graph import StageError, StageOutput
 
 #: Accuracy grid: inertial numbers x time steps (as factors of the configured dt; the configured
 #: inertial number joins the grid if it is not in it), plus the slowest rate at the configured dt
@@ -434,8 +434,12 @@ def _consolidation_run(args) -> dict:
 
 def consolidation_scan(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     """e0 and mean overlap after consolidation against confining stress and compaction friction."""
+    stresses = [p for p in CONFINING_STRESSES if p >= cfg.packing.pressure]  # below it the config is refused
+    if not stresses:
+        raise StageError(f"every confining stress of the scan ({', '.join(f'{p:g}' for p in CONFINING_STRESSES)} Pa) "
+                         f"lies below packing.pressure = {cfg.packing.pressure:g} Pa: lower packing.pressure")
     jobs = [(_variant(cfg, consolidation__confining_stress=p, consolidation__compaction_friction=mu).model_dump_json(),
-             inputs["packing"]) for p in CONFINING_STRESSES for mu in COMPACTION_FRICTIONS]
+             inputs["packing"]) for p in stresses for mu in COMPACTION_FRICTIONS]
     with _pool() as pool:
         table = pd.DataFrame(list(pool.map(_consolidation_run, jobs)))
     table["e0_minus_paper"] = table.e0 - 0.15
@@ -444,7 +448,8 @@ def consolidation_scan(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds = xr.Dataset({c: var(("run",), table[c].values, units.get(c, "1"), c.replace("_", " ")) for c in table.columns})
     ds.attrs["title"] = "consolidation scan: e0 and mean overlap against the protocol"
     md = _markdown(table)
-    return StageOutput(ds, {"runs": len(table)}, {"consolidation_scan.csv": table.to_csv(index=False).encode(),
+    return StageOutput(ds, {"runs": len(table), "confining_stresses_skipped": len(CONFINING_STRESSES) - len(stresses)},
+                       {"consolidation_scan.csv": table.to_csv(index=False).encode(),
                                                    "consolidation_scan.md": md.encode()})
 
 

@@ -112,9 +112,10 @@ def dt_attrs(cfg: PipelineConfig) -> dict:
 
 def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, stress_tol: float,
             unbalanced_tol: float, kinetic_tol: float | None = None, check_every: int, max_steps: int, label: str,
-            steps_done: int = 0, on_chunk=None, chunk_steps: int | None = None) -> int:
+            section: str, steps_done: int = 0, on_chunk=None, chunk_steps: int | None = None) -> int:
     """Servo both axes to an isotropic ``target`` stress (Pa) until in equilibrium; returns the steps taken.
 
+    ``section`` names the config section of the gain and the step budget, for the message when it runs out.
     Runs in chunks of whole check intervals (the result does not depend on the chunking);
     ``on_chunk(steps)`` is called after each unconverged chunk (checkpoints, Ctrl-C), and
     ``steps_done`` resumes the step budget of an interrupted phase.
@@ -144,7 +145,6 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
         if on_chunk is not None:
             on_chunk(steps)
     m = sim.measure()
-    section = label.split(":")[0]  # "packing", "consolidation: compaction": the config section of the budget
     raise StageError(
         f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
         f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise {section}.max_steps or "

@@ -81,7 +81,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     sim = Simulation(positions, radii, np.diag([side, side]), law=law, **simulation_kwargs(cfg))
     compact(sim, p.pressure, gain=p.servo_gain, max_rate=p.max_strain_rate, stress_tol=p.stress_tolerance,
             unbalanced_tol=p.unbalanced_tolerance, check_every=p.check_every, max_steps=p.max_steps,
-            label="packing")
+            label="packing", section="packing")
     m = sim.measure()
     summary = grading_summary(2.0 * radii)  # the drawn diameters, in the discs' numbering
     e = void_ratio(radii, sim.cell)

@@ -37,7 +37,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _at_least(lowest, kind=int):
-    """An argparse type: a number of ``kind`` >= ``lowest`` (> 0 for lowest 0.0); argparse exits with 2 else."""
+    """An argparse type: a whole number >= ``lowest``, or (``kind`` float) a finite number > ``lowest``; else
+    argparse exits with 2."""
     import argparse
 
     def parse(text):
@@ -46,8 +47,8 @@ def _at_least(lowest, kind=int):
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not {'a whole number' if kind is int else 'a number'}") \
                 from None
-        if kind is float and not (0 < value < float("inf")):
-            raise argparse.ArgumentTypeError(f"{text} must be a finite number > 0")
+        if kind is float and not (lowest < value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{text} must be a finite number > {lowest:g}")
         if kind is int and value < lowest:
             raise argparse.ArgumentTypeError(f"{text} must be at least {lowest}")
         return value

@@ -2,9 +2,10 @@
 
 Method (fixed here, stated in the artefacts):
 
-0. Clipping (``clip_quantile`` < 1): phi is clipped to +/- the ``clip_quantile`` quantile of |phi| (as Fig. 5's
-   colour scale is), so that the angle is that of the band pattern and not that of the arrangement of the few most
-   extreme cells: in the paper run, at softening, 0.5 % of the cells turned the left-slip angle from 45 to 67 deg.
+0. Clipping (``clip_quantile`` < 1): phi is clipped to +/- the ``clip_quantile`` quantile of |phi| (not if that is
+   0), so that the angle is that of the band pattern and not that of the arrangement of the few most extreme cells:
+   in the paper run, at softening, the left-slip angle is 67.5 deg unclipped, 46.1 with the 0.5 % most extreme
+   cells clipped and 45.2 with 2 % (study_band_clipping).
 1. Raster: the periodic cell is sampled on an n1 x n2 grid of fractional coordinates
    (pixel centres), n_i chosen so that pixels are about ``pixel`` mean cell sizes
    (``h = sqrt(det H / F)``) across; every pixel takes the value of the void cell whose
@@ -106,9 +107,12 @@ def band_orientation(cells, phi, cell=None, *, pixel: float = 0.5, lambda_min=No
         raise ValueError("phi must have one value per void cell")
     if not 0 < clip_quantile <= 1:
         raise ValueError(f"clip_quantile must lie in (0, 1], got {clip_quantile}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"phi has {int(np.sum(~np.isfinite(p)))} non-finite values: no band angle")
     if F and clip_quantile < 1:
         limit = float(np.quantile(np.abs(p), clip_quantile))
-        p = np.clip(p, -limit, limit)
+        if limit > 0:  # most cells exactly 0: clipping would leave nothing but zeros
+            p = np.clip(p, -limit, limit)
     if F == 0 or np.ptp(p) == 0:
         raise ValueError("phi is constant: no band structure")
     detH = abs(np.linalg.det(H))

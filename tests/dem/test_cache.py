@@ -105,8 +105,12 @@ class TestPrune:
 
 class TestLocator:
     def test_the_package_import_installed_it_before_its_functions_were_made(self):
+        """Ahead of numba's own locators; another engine loaded in this process (``bench --against``, as
+        tests/bench/test_run.py does) puts its own in front, which answers only for its own files."""
         from pipeline.dem import integrate, neighbours
-        assert CacheImpl._locator_classes[0] is cache.EngineCacheLocator
+        classes = CacheImpl._locator_classes
+        numbas = [classes.index(c) for c in classes if c.__module__.startswith("numba.")]
+        assert numbas and classes.index(cache.EngineCacheLocator) < min(numbas)
         for f in (integrate.cell_rate, neighbours.rebuild):
             assert f._cache._cache_path == str(cache.cache_folder())
 

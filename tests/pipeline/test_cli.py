@@ -161,6 +161,24 @@ class TestOSErrors:
         assert cli_module.main(["bench"]) == 141
         assert capsys.readouterr().err == ""
 
+    def test_a_reader_gone_before_the_output_is_flushed_gets_141_and_no_traceback(self, tmp_path):
+        """`status | true`: the output fits the buffer, so it is written at the flush, after the reader left."""
+        import os
+        buffered = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # as on most machines
+        proc = subprocess.Popen([sys.executable, "-m", "pipeline", "status", "--config", "configs/smoke.yaml",
+                                 "--results", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                cwd=Path(__file__).resolve().parents[2], env=buffered)
+        proc.stdout.close()  # long before the child has imported anything
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=120) == 141 and "Traceback" not in err and err == "", err
+
+    def test_a_broken_pipe_that_is_not_stdout_is_reported(self, monkeypatch, capsys):
+        from pipeline import cli as cli_module
+        self._raising(monkeypatch, BrokenPipeError(32, "Broken pipe"))
+        monkeypatch.setattr(cli_module, "_stdout_closed", lambda: False)
+        assert cli_module.main(["bench"]) == 2
+        assert "Broken pipe" in capsys.readouterr().err
+
     def test_a_connection_error_is_not_blamed_on_the_results_folder(self, monkeypatch, capsys):
         from pipeline import cli as cli_module
         self._raising(monkeypatch, OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s"))

@@ -69,6 +69,7 @@ BAD = [
     ("scene:\n  seed: 2\nscene:\n  particles: 500\n", "duplicate key 'scene' \\(first on line 1\\)"),
     ("scene:\n  seed: 2\n  seed: 3\n", "duplicate key 'seed' \\(first on line 2\\)"),
     ("extends: nowhere.yaml\n", "extends a missing file"),
+    ("slip:\n  strains: [0.1, 0.2, 0.3]\n", "ask for eps22 = 0.3, at or past biaxial.final_axial_strain = 0.25"),
     ("consolidation:\n  confining_stress: 3\n", "consolidation.confining_stress = 3 Pa is below packing.pressure"),
 ]
 
@@ -78,6 +79,17 @@ class TestBadInput:
     def test_error_names_the_field(self, tmp_path, text, needle):
         with pytest.raises(ConfigError, match=needle.replace("+", r"\+").replace("[", r"\[")):
             load_config(write(tmp_path, text))
+
+    def test_merge_keys_and_anchors_still_work(self, tmp_path):
+        """`<<: *anchor` repeats keys on purpose: not a duplicate."""
+        cfg = load_config(write(tmp_path, "packing: &budget {max_steps: 500}\n"
+                                          "consolidation:\n  <<: *budget\n  check_every: 100\n"))
+        assert cfg.packing.max_steps == cfg.consolidation.max_steps == 500
+        assert cfg.consolidation.check_every == 100
+
+    def test_an_unhashable_key_is_a_config_error(self, tmp_path):
+        with pytest.raises(ConfigError, match="YAML syntax error"):
+            load_config(write(tmp_path, "? [1, 2]\n: 3\n"))
 
     def test_missing_file(self, tmp_path):
         with pytest.raises(ConfigError, match="not found"):

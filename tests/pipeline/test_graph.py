@@ -286,6 +286,15 @@ class TestSharedCacheFiles:
         run_all(g2)
         assert CALLS == ["b"] and (g2.extra_path("b") / "fig.txt").read_bytes() == b"figure"
 
+    def test_a_damaged_metrics_file_in_the_cache_is_recomputed_not_copied(self, scene, tmp_path):
+        g1, other, shared = shared_graphs(scene, tmp_path)
+        (entry,) = (shared / "b").iterdir()
+        (entry / "metrics.json").write_text('{"a": 1')
+        g2 = other("t2")
+        CALLS.clear()
+        run_all(g2)
+        assert CALLS == ["b"] and g2.status("b") == ("fresh", [])
+
     def test_an_entry_that_does_not_list_its_files_is_recomputed(self, scene, tmp_path):
         g1, other, shared = shared_graphs(scene, tmp_path)
         (entry,) = (shared / "b").iterdir()

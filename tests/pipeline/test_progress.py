@@ -17,5 +17,5 @@ def test_a_step_budget_is_named_as_one_without_a_share_or_an_eta():
     p = Progress("packing", 400_000, stream=out, interval=0.0, budget=True)
     p(500)
     line = out.getvalue()
-    assert "[packing] 500 steps (stops at equilibrium, at most 4e+05)" in line
+    assert "[packing] 500 steps (stops at equilibrium, at most 400000)" in line
     assert "%" not in line and "eta" not in line

@@ -258,3 +258,29 @@ class TestBandClipping:
         assert row["angle_q1"] == pytest.approx(plain, abs=1e-4)
         shifts = np.abs((table["angle_q1"] - table.stage_angle + 90) % 180 - 90)
         assert out.metrics["clip_1000_permille_beyond_uncertainty"] == int((shifts > table.stage_uncertainty).sum())
+
+
+class TestConsolidationScan:
+    def _scan(self, monkeypatch, *overrides):
+        seen = []
+
+        def run(args):
+            cfg = PipelineConfig.model_validate_json(args[0])
+            seen.append(cfg.consolidation.confining_stress)
+            return {"confining_stress": cfg.consolidation.confining_stress,
+                    "compaction_friction": cfg.consolidation.compaction_friction,
+                    "e0": 0.15, "mean_overlap_over_d50": 1e-2, "coordination": 4.0}
+        monkeypatch.setattr(study, "_consolidation_run", run)
+        monkeypatch.setattr(study, "_pool", lambda: ThreadPoolExecutor(max_workers=1))
+        return study.consolidation_scan(load_config(PAPER, list(overrides)), {"packing": None}), seen
+
+    def test_stresses_below_the_packing_pressure_are_left_out(self, monkeypatch):
+        out, seen = self._scan(monkeypatch, "packing.pressure=3.0e6")
+        assert sorted(set(seen)) == [3.0e6, 3.5e6] and out.metrics["confining_stresses_skipped"] == 1
+        out, seen = self._scan(monkeypatch)
+        assert sorted(set(seen)) == list(study.CONFINING_STRESSES) and out.metrics["confining_stresses_skipped"] == 0
+
+    def test_a_packing_pressure_above_every_stress_is_a_stage_error(self, monkeypatch):
+        from pipeline.graph import StageError
+        with pytest.raises(StageError, match="lower packing.pressure"):
+            self._scan(monkeypatch, "packing.pressure=4.0e6", "consolidation.confining_stress=4.0e6")

@@ -15,7 +15,7 @@ def test_compact_reaches_equilibrium_with_or_without_energy_counters(track_energ
     law = ContactLaw(KN, KT, 0.0, normal_damping=0.3, local_damping=0.7)
     sim = Simulation(pos, r, H, density=RHO, thickness=THICK, law=law, dt=1e-6, track_energy=track_energy)
     steps = compact(sim, 1e6, gain=5e-2, max_rate=50.0, stress_tol=0.02, unbalanced_tol=1e-2, kinetic_tol=1e-4,
-                    check_every=500, max_steps=100_000, label="test")
+                    check_every=500, max_steps=100_000, label="test", section="packing")
     m = sim.measure()
     assert steps < 100_000
     assert np.allclose(np.diag(m["stress"]), 1e6, rtol=0.02)

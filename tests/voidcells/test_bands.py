@@ -113,6 +113,15 @@ class TestClipping:
         # the clipped field is the plain one but for the line's cells: the same angle to a small part of unc
         assert angdiff(ang, band_orientation(cells, plain, clip_quantile=q)[0]) < 0.2 * unc
 
+    def test_a_field_mostly_zero_is_not_clipped_to_nothing_and_nan_is_refused(self, cells):
+        L = np.sqrt(np.linalg.det(cells.cell))
+        phi = np.where(np.random.default_rng(3).random(cells.n_faces) < 0.99, 0.0, 1.0)  # 98th percentile: 0
+        phi += stripes(cells, 30.0, L / 5) * (phi > 0)
+        assert band_orientation(cells, phi, clip_quantile=0.98) == band_orientation(cells, phi)
+        phi[0] = np.nan
+        with pytest.raises(ValueError, match="1 non-finite"):
+            band_orientation(cells, phi)
+
     def test_quantile_one_is_no_clipping_and_out_of_range_is_refused(self, cells):
         _, phi = self._stripes_and_a_line_of_extremes(cells)
         assert band_orientation(cells, phi, clip_quantile=1.0) == band_orientation(cells, phi)
