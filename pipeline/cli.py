@@ -68,32 +68,39 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--results", default="results", help="results root folder (default results/)")
         return sp
 
-    with_config(sub.add_parser("all", help="run every stale stage in order"))
-    sp = with_config(sub.add_parser("run", help="run one stage and what it needs"))
-    sp.add_argument("stage", choices=_stage_names())
+    def _command(name, help):
+        """A subcommand whose --help starts with the line the command list shows."""
+        return sub.add_parser(name, help=help, description=help)
+
+    with_config(_command("all", help="run every stale stage in order"))
+    sp = with_config(_command("run", help="run one stage and what it needs"))
+    sp.add_argument("stage", choices=_stage_names(), help="the stage to make fresh")
     sp.add_argument("--force", action="store_true", help="re-run the stage even if fresh")
-    sp = with_config(sub.add_parser(
+    sp = with_config(_command(
         "study", help="run a study (cached like a stage): accuracy, consolidation, stability or band_clipping"))
     sp.add_argument("name", choices=["accuracy", "consolidation", "stability", "band_clipping"])
     sp.add_argument("--force", action="store_true", help="re-run even if fresh")
     from pipeline import bench, sweep
-    sweep.add_arguments(sub.add_parser("sweep", help="run a parameter sweep (Dask distributed)"))
-    bench.add_arguments(sub.add_parser("bench", help="time steps of the biaxial test (optionally against LAMMPS)"))
-    with_config(sub.add_parser("status", help="fresh / stale (why) / missing per stage"))
-    sp = with_config(sub.add_parser("path", help="print a stage's artefact path"))
-    sp.add_argument("stage", choices=_stage_names())
-    sp = with_config(sub.add_parser("metrics", help="print every stage's metrics"))
-    sp.add_argument("--json", action="store_true")
-    sp = sub.add_parser("diff", help="compare two artefacts; exit 1 if they differ beyond tolerance")
-    sp.add_argument("a")
-    sp.add_argument("b")
+    sweep.add_arguments(_command("sweep", help="run a parameter sweep (Dask distributed)"))
+    bench.add_arguments(_command("bench", help="time steps of the biaxial test (optionally against LAMMPS)"))
+    with_config(_command("status", help="fresh / stale (why) / missing per stage"))
+    sp = with_config(_command("path", help="print a stage's artefact path"))
+    sp.add_argument("stage", choices=_stage_names(), help="the stage whose artefact path to print")
+    sp = with_config(_command("metrics", help="print every stage's metrics"))
+    sp.add_argument("--json", action="store_true", help="print one JSON object, stage -> metrics")
+    sp = _command("diff", help="compare two artefacts; exit 1 if they differ beyond tolerance")
+    sp.add_argument("a", help="an artefact (.nc)")
+    sp.add_argument("b", help="the artefact to compare it with (.nc)")
     sp.add_argument("--rtol", type=_tolerance, default=0.0, help="relative tolerance (>= 0)")
     sp.add_argument("--atol", type=_tolerance, default=0.0, help="absolute tolerance (>= 0, in the variable's units)")
-    sp = sub.add_parser("bless", help="regenerate the golden smoke artefacts under tests/golden/ (deliberately)")
-    sp.add_argument("--config", default="configs/smoke.yaml")
-    sp = sub.add_parser("dvc-yaml", help="write dvc.yaml from the stage declarations")
+    sp.add_argument("--ignore-provenance", action="store_true",
+                    help="leave out the attributes that change with the code but not the data (code_version, "
+                         "upstream_sha256), as the golden comparison does")
+    sp = _command("bless", help="regenerate the golden smoke artefacts under tests/golden/ (deliberately)")
+    sp.add_argument("--config", default="configs/smoke.yaml", help="the config whose references to renew (smoke)")
+    sp = _command("dvc-yaml", help="write dvc.yaml from the stage declarations")
     sp.add_argument("--check", action="store_true", help="exit 1 if the committed dvc.yaml is stale")
-    sp.add_argument("--output", default="dvc.yaml")
+    sp.add_argument("--output", default="dvc.yaml", help="where to write it (dvc.yaml)")
     return p
 
 
@@ -134,11 +141,20 @@ def _cmd_metrics(args) -> int:
         print(f"no metrics in {graph.folder} yet: run `python -m pipeline all` (with the same --config/--results)",
               file=sys.stderr)
         return 2
+    stale = {}
+    for stage in m:  # metrics from an earlier config or code: shown, but said so (graph order: inputs first)
+        state, reasons = graph.status(stage)
+        reasons += [f"input {i} is stale" for i in graph.stages[stage].inputs if i in stale]
+        if state != "fresh" or reasons:
+            stale[stage] = "; ".join(reasons[:2]) + (" ..." if len(reasons) > 2 else "")
+    if stale:
+        print(f"note: the metrics of {', '.join(stale)} are from a run before the current config or code "
+              "(`python -m pipeline all` renews them)", file=sys.stderr)
     if args.json:
         print(json.dumps(m, indent=2, sort_keys=True))
         return 0
     for stage, values in m.items():
-        print(f"[{stage}]")
+        print(f"[{stage}]" + (f"  (stale: {stale[stage]})" if stage in stale else ""))
         for k, v in values.items():
             print(f"  {k:40s} {v:.6g}" if isinstance(v, float) else f"  {k:40s} {v}")
     return 0
@@ -146,7 +162,8 @@ def _cmd_metrics(args) -> int:
 
 def _cmd_diff(args) -> int:
     from pipeline.diff import diff_files
-    diffs = diff_files(args.a, args.b, args.rtol, args.atol)
+    from pipeline.diff import PROVENANCE
+    diffs = diff_files(args.a, args.b, args.rtol, args.atol, ignore_attrs=PROVENANCE if args.ignore_provenance else ())
     for line in diffs:
         print(line)
     print(f"{len(diffs)} difference(s) beyond rtol={args.rtol} atol={args.atol}" if diffs else "identical within tolerance")

@@ -6,6 +6,9 @@ import xarray as xr
 
 from pipeline.artefacts import ArtefactError
 
+#: attributes that change with the code (its hash, the upstream files' hashes) while the data stay the same
+PROVENANCE = ("code_version", "upstream_sha256")
+
 
 def _open(path) -> xr.Dataset:
     try:
@@ -69,5 +72,5 @@ def _short(v, n: int = 80) -> str:
     return s if len(s) <= n else s[: n - 3] + "..."
 
 
-def diff_files(path_a, path_b, rtol: float = 0.0, atol: float = 0.0) -> list[str]:
-    return diff_datasets(_open(path_a), _open(path_b), rtol, atol)
+def diff_files(path_a, path_b, rtol: float = 0.0, atol: float = 0.0, ignore_attrs: tuple[str, ...] = ()) -> list[str]:
+    return diff_datasets(_open(path_a), _open(path_b), rtol, atol, ignore_attrs)

@@ -12,13 +12,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-from pipeline.diff import diff_files
+from pipeline.diff import PROVENANCE, diff_files
 from pipeline.graph import REPO_ROOT
 
 GOLDEN = REPO_ROOT / "tests" / "golden"
 #: stages whose artefacts are references (figures are pictures of the same data)
 GOLDEN_STAGES = ("packing", "consolidation", "biaxial", "voidcells", "slip")
-PROVENANCE = ("code_version", "upstream_sha256")
 
 
 def compare(results_folder: Path, golden_folder: Path) -> dict[str, list[str]]:

@@ -1,4 +1,5 @@
 """The command line: exit codes, bad input before any work, status reasons, diff, dvc.yaml."""
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -210,3 +211,41 @@ def test_diff_writes_numpy_scalars_as_plain_numbers():
     from pipeline.diff import diff_datasets
     a, b = xr.Dataset(attrs={"peak": np.float64(2.5)}), xr.Dataset(attrs={"peak": np.float64(2.75)})
     assert diff_datasets(a, b) == ["attribute peak: 2.5 != 2.75"]
+
+
+def test_diff_can_leave_out_the_provenance_of_equal_data(tmp_path, capsys):
+    """Two writes of the same data by different code: equal but for code_version and upstream_sha256."""
+    import numpy as np
+    import xarray as xr
+
+    from pipeline import cli as cli_module
+    from pipeline.artefacts import var, write_artefact
+    ds = xr.Dataset({"x": var(("n",), np.arange(3.0), "m", "a length")})
+    for name, code in (("a.nc", "v1"), ("b.nc", "v2")):
+        write_artefact(ds, tmp_path / name, stage="s", config_json="{}", upstream={"p": code}, code_version=code)
+    a, b = str(tmp_path / "a.nc"), str(tmp_path / "b.nc")
+    assert cli_module.main(["diff", a, b]) == 1
+    assert "attribute code_version" in capsys.readouterr().out
+    assert cli_module.main(["diff", "--ignore-provenance", a, b]) == 0
+    assert "identical within tolerance" in capsys.readouterr().out
+    write_artefact(ds * 2, tmp_path / "b.nc", stage="s", config_json="{}", upstream={"p": "v2"}, code_version="v2")
+    assert cli_module.main(["diff", "--ignore-provenance", a, b]) == 1  # the data still count
+
+
+def test_metrics_of_stale_stages_are_marked_and_so_are_those_downstream(monkeypatch, capsys):
+    from types import SimpleNamespace
+
+    from pipeline import cli as cli_module
+    fake = SimpleNamespace(
+        folder="r", stages={"a": SimpleNamespace(inputs=()), "b": SimpleNamespace(inputs=("a",)),
+                            "c": SimpleNamespace(inputs=())},
+        metrics=lambda: {"a": {"x": 1}, "b": {"y": 2}, "c": {"z": 3}},
+        status=lambda name: ("stale", ["config s.f: 1 -> 2"]) if name == "a" else ("fresh", []))
+    monkeypatch.setattr(cli_module, "_graph", lambda args, with_studies=False: fake)
+    assert cli_module.main(["metrics"]) == 0
+    out, err = capsys.readouterr()
+    assert "[a]  (stale: config s.f: 1 -> 2)" in out and "[b]  (stale: input a is stale)" in out
+    assert "\n[c]\n" in out and "the metrics of a, b are from a run before" in err
+    assert cli_module.main(["metrics", "--json"]) == 0  # the JSON keeps its shape; the note goes to stderr
+    out, err = capsys.readouterr()
+    assert json.loads(out) == fake.metrics() and "the metrics of a, b" in err
