@@ -464,6 +464,7 @@ def band_clipping(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     the slip stage's own (clipped at slip.band_clip_quantile) and its uncertainty: how far the few most extreme
     cells move the angle, and whether the choice of quantile matters."""
     from pipeline.voidcells import band_orientation
+    from pipeline.voidcells.bands import _wrap180
     from stages.voidcells import load_pair_cells
     b, vc, sl = inputs["biaxial"], inputs["voidcells"], inputs["slip"]
     off = vc.pair_face_offset.values
@@ -483,7 +484,7 @@ def band_clipping(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     table = pd.DataFrame(rows)
     summary = []
     for q in BAND_CLIP_QUANTILES:
-        shift = np.abs((table[f"angle_q{q:g}"] - table.stage_angle + 90) % 180 - 90)
+        shift = pd.Series(np.abs(_wrap180(table[f"angle_q{q:g}"] - table.stage_angle)))
         summary.append({"clip_quantile": q, "median_shift_deg": float(shift.median()),
                         "max_shift_deg": float(shift.max()),
                         "beyond_uncertainty": int((shift > table.stage_uncertainty).sum()),
