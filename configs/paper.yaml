@@ -21,6 +21,7 @@ integration:
   dt: 1.0e-6                    # paper
   max_dt_fraction: 0.5          # open: conservative Gershgorin estimate; refuse dt above half of it
   allow_unstable_dt: false
+  allow_unstable_servo: false   # refuse a stage whose stress servo would ring (estimated loop gain above 1; study stability)
   skin_ratio: 0.07              # open: Verlet skin 7 % of d50: the fastest biaxial stage of 0.03-0.2 d50 (results do not depend on it)
   track_energy: true            # the energy balance is reported for the paper scene
 packing:

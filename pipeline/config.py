@@ -7,11 +7,23 @@ file may ``extends: other.yaml`` (resolved relative to itself) and override a fe
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+
+def round_down(x: float, digits: int = 2) -> float:
+    """x > 0 rounded down to ``digits`` significant digits (a suggested limit that, typed back, still passes)."""
+    unit = 10.0 ** (math.floor(math.log10(x)) - digits + 1)
+    return float(f"{math.floor(x / unit * (1 + 1e-12)) * unit:.{digits}g}")
+
+
+#: a stage's estimated stress-servo loop gain above which the config is refused: the linear stability limit of the
+#: servo loop (pipeline.dem.stability.servo_loop_gain_estimate, an upper estimate of the gain the runs measure)
+SERVO_LOOP_GAIN_LIMIT = 1.0
 
 
 class ConfigError(ValueError):
@@ -64,6 +76,8 @@ class IntegrationConfig(Section):
     max_dt_fraction: float = Field(0.5, gt=0, le=1.0,
                                    description="largest allowed dt / dt_crit (critical estimate) [1]")
     allow_unstable_dt: bool = Field(False, description="run even if dt exceeds max_dt_fraction * dt_crit")
+    allow_unstable_servo: bool = Field(False, description="run even if a stage's stress servo has an estimated loop "
+                                                          "gain above 1 (PipelineConfig.servo_loop_gains)")
     skin_ratio: float = Field(0.07, gt=0, le=2.0, description="Verlet skin / d50 [1]")
     track_energy: bool = Field(True, description="book the energy balance (work, elastic, dissipation)")
 
@@ -233,7 +247,33 @@ class PipelineConfig(Section):
                 f"{self.dt_critical:.3g} s (limit {i.max_dt_fraction}): lower dt below "
                 f"{i.max_dt_fraction * self.dt_critical:.3g} s, raise scene.d50, or set "
                 f"integration.allow_unstable_dt: true")
+        unstable = {k: g for k, g in self.servo_loop_gains.items() if g > SERVO_LOOP_GAIN_LIMIT}
+        if unstable and not i.allow_unstable_servo:
+            each = "; ".join(f"{k}.servo_gain = {getattr(self, k).servo_gain:g} gives {g:.2f}: lower it to "
+                             f"{round_down(getattr(self, k).servo_gain * SERVO_LOOP_GAIN_LIMIT / g)} or less"
+                             for k, g in unstable.items())
+            raise ValueError(
+                f"the stress servo's loop gain (estimated, limit {SERVO_LOOP_GAIN_LIMIT:g}) is too high: {each} (the "
+                f"loop gain is proportional to it). Above 1 the servo's cell rate flips sign every step: the stress it "
+                f"reads answers the rate within a step, mostly through the contact dashpots, whose part also grows "
+                f"with contact.normal_damping, the disc size (scene.d50 = {s.d50:g} m) and 1 / integration.dt. Or "
+                f"lower contact.normal_damping, or set integration.allow_unstable_servo: true")
         return self
+
+    @property
+    def servo_loop_gains(self) -> dict[str, float]:
+        """Each servo-controlled stage's estimated stress-servo loop gain (1; pipeline.dem.servo_loop_gain_estimate
+        for a d50 disc): packing and consolidation servo both axes, biaxial axis 1 only."""
+        from pipeline.dem import servo_loop_gain_estimate
+        s, c = self.scene, self.contact
+        mass = s.density * math.pi * (0.5 * s.d50) ** 2 * s.thickness
+        common = dict(dt=self.integration.dt, kn=c.kn, kt=c.kn * c.kt_over_kn, normal_damping=c.normal_damping,
+                      tangential_damping=c.tangential_damping, mass=mass)
+        friction = {"packing": 0.0, "consolidation": max(self.consolidation.compaction_friction, c.friction),
+                    "biaxial": c.friction}
+        return {k: servo_loop_gain_estimate(servo_gain=getattr(self, k).servo_gain, friction=friction[k],
+                                            axes=1 if k == "biaxial" else 2, **common)
+                for k in ("packing", "consolidation", "biaxial")}
 
     @property
     def dt_critical(self) -> float:
@@ -343,15 +383,18 @@ def format_errors(exc: ValidationError, header: str,
     """One line per bad field: its dotted path, what is wrong and what was given."""
     lines = [header]
     for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        loc = ".".join(str(p) for p in err["loc"])  # empty for the cross-checks, whose messages name their fields
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = f"unknown field ({unknown_hint})"
         elif err["type"] == "too_short":
             msg = "must not be empty"
-        elif "input" in err and err["type"] != "missing" and not isinstance(err["input"], dict):
-            msg = f"{msg} (got {err['input']!r})"  # not a whole section or config: the message names the fields
-        lines.append(f"  {loc}: {msg}")
+        else:
+            if err["type"] == "value_error":  # our validators' own messages, without pydantic's "Value error, "
+                msg = msg.removeprefix("Value error, ")
+            if "input" in err and err["type"] != "missing" and not isinstance(err["input"], dict):
+                msg = f"{msg} (got {err['input']!r})"  # not a whole section or config: the message names the fields
+        lines.append(f"  {loc}: {msg}" if loc else f"  {msg}")
     return "\n".join(lines)
 
 

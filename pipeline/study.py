@@ -29,7 +29,7 @@ import pandas as pd
 import xarray as xr
 
 from pipeline.artefacts import var
-from pipeline.config import ConfigError, PipelineConfig, build_config
+from pipeline.config import SERVO_LOOP_GAIN_LIMIT, ConfigError, PipelineConfig, build_config
 from pipeline.graph import StageError, StageOutput
 
 #: Accuracy grid: inertial numbers x time steps (as factors of the configured dt; the configured
@@ -272,6 +272,7 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
              "biaxial__snapshot_every_strain": 0.01, "biaxial__record_every_strain": 1e-3}
     def at_dt(r):  # dt = r dt_crit, past the validator's limit where r is
         return {"integration__dt": r * cfg.dt_critical, "integration__allow_unstable_dt": True}
+    past_servo = {"integration__allow_unstable_servo": True}
     cases = [("baseline", {})]
     for f in (10, 100, 1000):
         cases.append((f"kn x {f}", {"contact__kn": cfg.contact.kn * f, "integration__allow_unstable_dt": True}))
@@ -290,6 +291,11 @@ def stability_cases(cfg: PipelineConfig) -> list[tuple[str, dict]]:
         ("fast loading I = 0.3", {"biaxial__inertial_number": 0.3}),
         ("confinement x 10 (large overlaps)",
          {"consolidation__confining_stress": cfg.consolidation.confining_stress * 10}),
+        # the stress servos' loop gain (PipelineConfig.servo_loop_gains) grows with the disc size and with 1 / dt
+        ("d50 x 10 (servo loop gain > 1)", {"scene__d50": cfg.scene.d50 * 10}),
+        ("d50 x 10, past the servo check", {"scene__d50": cfg.scene.d50 * 10, **past_servo}),
+        ("d50 x 15, past the servo check", {"scene__d50": cfg.scene.d50 * 15, **past_servo}),
+        ("dt/dt_crit = 0.03, past the servo check", {**at_dt(0.03), **past_servo}),
     ]
     full = [(f"{cfg.scene.particles} discs to {cfg.biaxial.final_axial_strain:g}, dt/dt_crit = {r}", at_dt(r))
             for r in PAPER_SCENE_DT_RATIOS]
@@ -308,7 +314,10 @@ def _stability_case(args) -> dict:
     signal.signal(signal.SIGALRM, _timeout)
     signal.alarm(budget_s)
     t0 = time.perf_counter()
-    row = {"case": name, "dt_over_dt_critical": cfg.dt_ratio, "validator": "accepts" if cfg.dt_ratio <= cfg.integration.max_dt_fraction else "refuses"}
+    servo = max(cfg.servo_loop_gains.values())
+    accepts = cfg.dt_ratio <= cfg.integration.max_dt_fraction and servo <= SERVO_LOOP_GAIN_LIMIT
+    row = {"case": name, "dt_over_dt_critical": cfg.dt_ratio, "servo_loop_gain_estimate": servo,
+           "validator": "accepts" if accepts else "refuses"}
     try:
         pk = packing.compute(cfg, {}).dataset
         cons_out = consolidation.compute(cfg, {"packing": pk})
@@ -321,7 +330,8 @@ def _stability_case(args) -> dict:
                    energy_closure=_metric(out.metrics, "energy_closure_residual"),
                    energy_closure_worst=_metric(out.metrics, "energy_closure_worst"),
                    max_overlap_over_d50=float(np.max(ds.max_overlap.values)) / cfg.scene.d50,
-                   peak_stress_ratio=out.metrics["peak_stress_ratio"], biaxial_steps=int(out.metrics["steps"]))
+                   peak_stress_ratio=out.metrics["peak_stress_ratio"], biaxial_steps=int(out.metrics["steps"]),
+                   servo_loop_gain_max=out.metrics["servo_loop_gain_max"])
     except InstabilityError as exc:
         row.update(_not_finished("stopped", str(exc)))
     except (RuntimeError, TimeoutError, ConfigError, ValueError) as exc:
@@ -349,8 +359,11 @@ def _balance_message(verdict: str, metrics: dict) -> str:
     """The table's message for a finished case: where and how far an open energy balance broke."""
     if verdict != "energy balance open":
         return ""
+    from pipeline.dem import SERVO_SUSPECT_GAIN
+    servo = _metric(metrics, "servo_loop_gain_max")
     return (f"energy balance open from eps22 = {_metric(metrics, 'energy_balance_broken_at_axial_strain'):.3g}: "
-            f"worst residual {_metric(metrics, 'energy_closure_worst'):.3g}")
+            f"worst residual {_metric(metrics, 'energy_closure_worst'):.3g}"
+            + (f"; the sigma11 servo's loop gain reached {servo:.2f}" if servo >= SERVO_SUSPECT_GAIN else ""))
 
 
 def _metric(metrics: dict, key: str) -> float:
@@ -369,18 +382,24 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     jobs = []
     rows_pre = []
     for name, ov in stability_cases(cfg):
+        loose = None
         try:
             frac = ov.pop("dt_fraction", None)
             allow = bool(ov.pop("integration__allow_unstable_dt", False))
-            v = _variant(cfg, **ov, integration__allow_unstable_dt=True)
+            allow_servo = bool(ov.pop("integration__allow_unstable_servo", False))
+            v = loose = _variant(cfg, **ov, integration__allow_unstable_dt=True, integration__allow_unstable_servo=True)
             if frac is not None:  # keep the configured dt/dt_crit on a scene with other small discs
-                v = _variant(v, integration__dt=frac * v.dt_critical)
-            v = _variant(v, integration__allow_unstable_dt=allow)
+                loose = None
+                v = loose = _variant(v, integration__dt=frac * v.dt_critical)
+            v = _variant(v, integration__allow_unstable_dt=allow, integration__allow_unstable_servo=allow_servo)
         except ConfigError as exc:
-            rows_pre.append({"case": name, "outcome": "refused by the config", "message": str(exc).splitlines()[-1],
-                             "dt_over_dt_critical": float("nan"), "validator": "refuses", "energy_closure": float("nan"),
-                             "max_overlap_over_d50": float("nan"), "peak_stress_ratio": float("nan"),
-                             "wall_time_s": 0.0})
+            ratio, servo = (loose.dt_ratio, max(loose.servo_loop_gains.values())) if loose is not None else (
+                float("nan"), float("nan"))
+            message = str(exc).splitlines()[-1].strip()
+            rows_pre.append({"case": name, "outcome": "refused by the config", "message": message,
+                             "dt_over_dt_critical": ratio, "servo_loop_gain_estimate": servo, "validator": "refuses",
+                             "energy_closure": float("nan"), "max_overlap_over_d50": float("nan"),
+                             "peak_stress_ratio": float("nan"), "wall_time_s": 0.0})
             continue
         jobs.append((v.model_dump_json(), name, stability_budget_s(v)))
     with _pool() as pool:
@@ -393,8 +412,8 @@ def stability(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     ds.attrs["title"] = "stability on stiff and extreme cases"
     whole = table.astype({c: "Int64" for c in ("biaxial_steps",) if c in table})  # not 4.489e+04 in the csv
     csv = whole.to_csv(index=False, float_format="%.4g").encode()
-    shown = ["case", "dt_over_dt_critical", "validator", "outcome", "e0", "biaxial_steps", "energy_closure",
-             "energy_closure_worst", "max_overlap_over_d50", "message"]
+    shown = ["case", "dt_over_dt_critical", "servo_loop_gain_estimate", "validator", "outcome", "e0", "biaxial_steps",
+             "energy_closure", "energy_closure_worst", "max_overlap_over_d50", "servo_loop_gain_max", "message"]
     md = _markdown(table[[c for c in shown if c in table]])  # a column no case reached is left out
     metrics = {"cases": len(table), "stable": int((table.outcome == "stable").sum()),
                "energy_balance_open": int((table.outcome == "energy balance open").sum()),

@@ -7,8 +7,9 @@ from pipeline.graph import Stage
 
 _COMMON = ("pipeline/artefacts.py", "stages/common.py")
 _ENGINE = ("pipeline/dem",)
-#: fields only the config's own validation reads (the time-step limit): changing them re-runs nothing
-_VALIDATION_ONLY = ("integration.max_dt_fraction", "integration.allow_unstable_dt")
+#: fields only the config's own validation reads (the time-step and servo limits): changing them re-runs nothing
+_VALIDATION_ONLY = ("integration.max_dt_fraction", "integration.allow_unstable_dt",
+                    "integration.allow_unstable_servo")
 
 STAGES: list[Stage] = [
     Stage("packing", "grading fit and frictionless compaction of a random gas into a dense packing",

@@ -18,10 +18,10 @@ import xarray as xr
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
 from pipeline.checkpoint import Checkpointer, Interrupted, flatten, interrupt_requested, unflatten
-from pipeline.dem import CellControl, Simulation
+from pipeline.dem import SERVO_SUSPECT_GAIN, CellControl, Simulation
 from pipeline.graph import StageOutput
 from pipeline.progress import Progress
-from stages.common import contact_law, dt_attrs, simulation_from_dataset, simulation_kwargs
+from stages.common import contact_law, dt_attrs, servo_named, simulation_from_dataset, simulation_kwargs
 
 #: Energy terms booked by the engine (cumulative J) and written to the time series.
 ENERGY_TERMS = ("boundary_work", "elastic_normal", "elastic_tangential", "friction_dissipation",
@@ -35,6 +35,8 @@ SERIES_META = {
     "n_contacts": ("1", "number of contacts"),
     "mean_overlap": ("m", "mean contact overlap"),
     "max_overlap": ("m", "largest contact overlap"),
+    "servo_loop_gain": ("1", "loop gain of the sigma11 servo in the current contacts (Simulation.servo_loop_gain): "
+                             "above 1 the lateral rate flips sign every step"),
     **{k: ("J", k.replace("_", " ") + " (cumulative, carried over from the stages before: this stage's share is "
                 "the change from the first record)" if "work" in k or "dissipation" in k
            else k.replace("_", " ") + " energy stored") for k in ENERGY_TERMS},
@@ -81,7 +83,7 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
     else:
         sim = simulation_from_dataset(inputs["consolidation"], cfg, law)
         h0, step0, done = np.array(sim.cell, dtype=np.float64), int(sim.step), 0
-        records, snaps = [_record(sim, 0)], []
+        records, snaps = [_record(sim, 0, control)], []
         if 0 in first_set:
             snaps.append(_snapshot(sim, 0, first=True))
     progress = Progress("biaxial", n_total)
@@ -92,10 +94,11 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
                          "loop/done": np.array(done), "loop/h0": h0, "loop/step0": np.array(step0)})
 
     for e in (e for e in events if e > done):
-        sim.run(e - done, control, record_every=e - done)
+        with servo_named("biaxial"):
+            sim.run(e - done, control, record_every=e - done)
         done = e
         if done % sched["record"] == 0 or done == n_total:
-            records.append(_record(sim, done))
+            records.append(_record(sim, done, control))
         if done in first_set or done in second_set:
             snaps.append(_snapshot(sim, done, first=done in first_set))
         progress(done)
@@ -109,16 +112,20 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
     ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
     metrics = _metrics(cfg, ds, sched)
     if metrics.get("energy_balance_closed") is False:
+        # a ringing servo breaks the balance too, and a smaller dt makes it ring more (Simulation.servo_loop_gain)
+        fix = (f"the sigma11 servo's loop gain reached {metrics['servo_loop_gain_max']:.2f}: lower biaxial.servo_gain"
+               if metrics["servo_loop_gain_max"] >= SERVO_SUSPECT_GAIN else
+               "lower integration.dt or biaxial.inertial_number")
         print(f"  [biaxial] WARNING: the energy balance stopped closing at eps22 = "
               f"{metrics['energy_balance_broken_at_axial_strain']:.4g}: worst |W - dE - D| / W = "
               f"{metrics['energy_closure_worst']:.3g} > biaxial.energy_closure_tolerance = "
-              f"{cfg.biaxial.energy_closure_tolerance:g} (lower integration.dt or biaxial.inertial_number)",
-              file=sys.stderr, flush=True)
+              f"{cfg.biaxial.energy_closure_tolerance:g} ({fix})", file=sys.stderr, flush=True)
     return StageOutput(ds, metrics)
 
 
-def _record(sim, done: int) -> dict:
-    return {k: np.asarray(v) for k, v in sim.measure().items()} | {"done": np.asarray(done)}
+def _record(sim, done: int, control: CellControl) -> dict:
+    return ({k: np.asarray(v) for k, v in sim.measure().items()}
+            | {"done": np.asarray(done), "servo_loop_gain": np.asarray(sim.servo_loop_gain(control))})
 
 
 def overlapping(st: dict) -> np.ndarray:
@@ -250,6 +257,7 @@ def _metrics(cfg, ds, sched) -> dict:
         "steps": sched["n_total"],
         "snapshots": int(ds.sizes["snapshot"]),
         "dt_over_dt_critical": cfg.dt_ratio,
+        "servo_loop_gain_max": float(np.max(ds.servo_loop_gain.values)),
     }
     if "boundary_work" in ds:
         out.update(energy_closure(ds, cfg.biaxial.energy_closure_tolerance))

@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 
 import numpy as np
 import xarray as xr
 
 from pipeline.artefacts import var
 from pipeline.config import PipelineConfig
-from pipeline.dem import CellControl, ContactLaw, Simulation
+from pipeline.dem import CellControl, ContactLaw, InstabilityError, Simulation
+from pipeline.dem.stability import DAMPING_WORDS, SERVO_GAIN_WORDS
 from pipeline.graph import StageError
 from pipeline.progress import Progress
 
@@ -110,6 +112,19 @@ def dt_attrs(cfg: PipelineConfig) -> dict:
     return {"dt": cfg.integration.dt, "dt_critical_estimate": cfg.dt_critical, "dt_over_dt_critical": cfg.dt_ratio}
 
 
+@contextmanager
+def servo_named(section: str):
+    """An InstabilityError that the engine puts down to the stress servo (its ``servo_loop_gain``) names the config
+    fields to lower, ``<section>.servo_gain`` and ``contact.normal_damping``, where the engine's message has words."""
+    try:
+        yield
+    except InstabilityError as exc:
+        if exc.servo_loop_gain is not None:
+            exc.args = (str(exc).replace(SERVO_GAIN_WORDS, f"{section}.servo_gain", 1)
+                        .replace(DAMPING_WORDS, "contact.normal_damping", 1),)
+        raise
+
+
 def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, stress_tol: float,
             unbalanced_tol: float, kinetic_tol: float | None = None, check_every: int, max_steps: int, label: str,
             section: str, steps_done: int = 0, on_chunk=None, chunk_steps: int | None = None) -> int:
@@ -137,8 +152,9 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
     while steps < max_steps:
         n = min(chunk, max_steps - steps)
         before = sim.step
-        sim.run_until(control, done=done, check_every=check_every, max_steps=n,
-                      progress=lambda d, t, s0=steps: progress(s0 + d, max_steps))
+        with servo_named(section):
+            sim.run_until(control, done=done, check_every=check_every, max_steps=n,
+                          progress=lambda d, t, s0=steps: progress(s0 + d, max_steps))
         steps += sim.step - before
         if sim.converged:
             return steps

@@ -74,6 +74,7 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
         "steps_compaction": steps_compaction,
         "steps_total": int(sim.step),
         "dt_over_dt_critical": cfg.dt_ratio,
+        "servo_loop_gain": sim.servo_loop_gain(),  # of the equilibrium phase's servo, in the final contacts
         "e0_target_paper": 0.15,
         "mean_overlap_over_d50_paper": 1.01e-2,
     }

@@ -96,6 +96,7 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
         "steps": int(sim.step),
         "grading_shape": grading.shape,
         "dt_over_dt_critical": cfg.dt_ratio,
+        "servo_loop_gain": sim.servo_loop_gain(),  # of the compaction's servo, in the final contacts
     }
     extra = {
         "diameter_quantile": var(("quantile",), np.array([10.0, 50.0, 60.0]), "percent", "grading percentile"),

@@ -1,6 +1,7 @@
 """2D discrete element engine: discs, linear spring contacts with Coulomb friction, periodic deforming cell.
 
-Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step.
+Public API: ContactLaw, CellControl, Simulation, InstabilityError, critical_time_step,
+servo_loop_gain_estimate, SERVO_SUSPECT_GAIN.
 Modules: space (periodic cell), neighbours (Verlet cell list), contact (contact law kernel),
 integrate (step loop, cell control, energy bookkeeping), kernels (the step loop compiled for the
 features a scene uses: friction, damping, energy bookkeeping; serial or parallel), balance (the split of
@@ -17,9 +18,11 @@ _cache.install()  # before any module with numba functions is imported: they pic
 
 from .simulation import CellControl, ContactLaw, Simulation  # noqa: E402
 from .simulation import default_threads as _default_threads  # noqa: E402
-from .stability import InstabilityError, critical_time_step  # noqa: E402
+from .stability import (SERVO_SUSPECT_GAIN, InstabilityError, critical_time_step,  # noqa: E402
+                        servo_loop_gain_estimate)
 
 # direct kernel calls outside a Simulation block also default to $DEM_THREADS or 1 thread
 _numba.set_num_threads(_default_threads())
 
-__all__ = ["ContactLaw", "CellControl", "Simulation", "InstabilityError", "critical_time_step"]
+__all__ = ["ContactLaw", "CellControl", "Simulation", "InstabilityError", "critical_time_step",
+           "servo_loop_gain_estimate", "SERVO_SUSPECT_GAIN"]

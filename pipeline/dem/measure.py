@@ -106,3 +106,52 @@ def contact_stats(npair, pi, pj, inc, delta, fpair, spring, F, kn, kt, friction,
     if n_alive > 0:
         z_nr = 2.0 * nc_alive / n_alive
     return nc, mean_ov, ov_max, en, et, ratio, z_nr
+
+
+@njit(cache=True)
+def servo_response(npair, pi, pj, S, s, H, inv_m, inc, delta, spring, kn, kt, mu, beta_n, beta_t, thickness):
+    """(D (2, 2) Pa s, E (2, 2) Pa): how the contact stress answers a cell strain rate rate_b = Hdot_bb / H_bb (1/s)
+    within one step of dt, before any disc moves: sigma_aa falls by sum_b (D_ab + E_ab dt) rate_b, D through the
+    dashpots (the contact law's relative velocity has the affine part Hdot d = L b, contact.py), E through the
+    springs (the affine stiffness: the overlaps and the tangential springs change by L b dt):
+
+        D_ab = (1/V) sum_c |b|^2 [ c_n n_a^2 n_b^2  +  c_t (t_a n_a)(t_b n_b) ]
+        E_ab = (1/V) sum_c |b|^2 [ kn  n_a^2 n_b^2  +  k_t (t_a n_a)(t_b n_b) ],   V = |det H| thickness,
+
+    over the contacts, c_n = 2 beta_n sqrt(m_eff kn); the tangential terms (c_t = 2 beta_t sqrt(m_eff kt), k_t = kt)
+    over the contacts that stick (|spring| < mu kn delta); n = b / |b|, t = (-n_y, n_x). A normal force clipped at 0
+    (discs separating fast) counts as unclipped: the response about the quasi-static state, where the clip does not
+    act (a servo that already rings clips many contacts every other step). A spring at its cap counts as sliding (it
+    slides on while the motion goes on). Left out: the terms of order sigma / E from the change of b and V, and a
+    sliding contact's cap following its overlap (of order mu kn, and not symmetric). A stress servo reads this
+    stress (Simulation.servo_loop_gain).
+    S: (capacity, 2) image shifts of the wrapped positions s (N, 2); inc, delta, spring: the last force
+    evaluation's per-pair outputs."""
+    D = np.zeros((2, 2))
+    E = np.zeros((2, 2))
+    for k in range(npair):
+        if not inc[k]:
+            continue
+        i, j = pi[k], pj[k]
+        dx = s[j, 0] - s[i, 0] + S[k, 0]
+        dy = s[j, 1] - s[i, 1] + S[k, 1]
+        bx = H[0, 0] * dx + H[0, 1] * dy
+        by = H[1, 0] * dx + H[1, 1] * dy
+        b2 = bx * bx + by * by
+        meff = 1.0 / (inv_m[i] + inv_m[j])
+        cn = 2.0 * beta_n * np.sqrt(meff * kn)
+        stick = abs(spring[k]) < mu * (kn * delta[k])  # the law's cap, rounded as it rounds it: at the cap = sliding
+        ct = 2.0 * beta_t * np.sqrt(meff * kt) if stick else 0.0
+        kt_c = kt if stick else 0.0
+        # |b|^2 n_a^2 n_b^2 = b_a^2 b_b^2 / |b|^2; |b|^2 (t_x n_x)^2 = (b_x b_y)^2 / |b|^2, t_x n_x = -t_y n_y
+        xx, yy, xy = bx * bx / b2, by * by / b2, bx * by * bx * by / b2
+        D[0, 0] += cn * xx * bx * bx + ct * xy
+        D[1, 1] += cn * yy * by * by + ct * xy
+        D[0, 1] += (cn - ct) * xy
+        E[0, 0] += kn * xx * bx * bx + kt_c * xy
+        E[1, 1] += kn * yy * by * by + kt_c * xy
+        E[0, 1] += (kn - kt_c) * xy
+    D[1, 0] = D[0, 1]
+    E[1, 0] = E[0, 1]
+    vol = abs(H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]) * thickness
+    return D / vol, E / vol

@@ -13,11 +13,13 @@ from .balance import balances, equal_split
 from .contact import (DISC_BLOCK, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP, E_FRICTION, E_LOCAL, E_VISC_N,
                       E_VISC_T, E_WORK, N_ENERGY, OK, pair_scratch)
 from .kernels import Features, step_kernels
-from .measure import contact_stats, kinetic_energy, rotational_kinetic_energy, stress as _stress
+from .measure import (contact_stats, kinetic_energy, rotational_kinetic_energy, servo_response,
+                      stress as _stress)
 from .memory import pack
 from .neighbours import allocate, grow
 from .space import to_cartesian, to_reduced, wrap
-from .stability import InstabilityError, critical_time_step, disc_masses
+from .stability import (DAMPING_WORDS, SERVO_GAIN_WORDS, SERVO_SUSPECT_GAIN, InstabilityError,
+                        critical_time_step, disc_masses)
 
 
 @dataclass(frozen=True)
@@ -378,6 +380,29 @@ class Simulation:
         kt = self._law.kt if self._law.friction > 0 else 0.0
         return critical_time_step(self._r, self.density, self.thickness, self._law.kn, kt)
 
+    def servo_loop_gain(self, control=None):
+        """The stress servo's loop gain G (1) in the current contacts, for ``control`` (a CellControl; default: the
+        last one run); 0 without a stress-controlled axis. The servo sets the rate x_n of step n + 1/2 from the
+        stress of step n, x_n = g (sigma^n - target), g = servo_gain thickness / (kn dt), and within a step the stress
+        answers the rate by -(D + E dt) x_n (measure.servo_response: D the dashpots', E the springs'), so
+        x_{n+1} - x_n = -g E dt x_n - g D (x_n - x_{n-1}). Its mode that flips sign every step (discs too heavy to
+        follow it: the affine E applies) grows iff G = largest eigenvalue of g (D + E dt / 2), over the stress
+        axes, exceeds 1 (lambda = -1 in lambda^2 - (1 - g E dt - g D) lambda - g D = 0). Above 1 the cell rate
+        flips sign every step and grows until the rate cap or the clipped dashpots stop it, and the energy balance
+        breaks."""
+        sig = control.signature() if control is not None else self._ctrl_sig
+        if sig is None:
+            return 0.0
+        axes = [a for a in range(2) if sig[a] != 0.0]
+        if not axes:
+            return 0.0
+        law, nl = self._law, self._nl
+        D, E = servo_response(nl.meta[0], nl.i, nl.j, nl.S, self._s, self._H, self._inv_m, self._inc, self._delta,
+                              nl.spring, law.kn, law.kt, law.friction, law.normal_damping, law.tangential_damping,
+                              self.thickness)
+        G = sig[6] * self.thickness / (law.kn * self.dt) * (D + 0.5 * self.dt * E)[np.ix_(axes, axes)]
+        return float(np.max(np.linalg.eigvalsh(G)))
+
     # ------------------------------------------------------------------ running
     def _snapshot(self):
         """The state a failed block rolls back to (_restore): copied into the previous block's backup where every
@@ -514,25 +539,44 @@ class Simulation:
         scale = max(stored, ref[1]) + abs(float(self._energy[E_WORK]) - ref[2]) + 1e-8 * totals
         if created > _ENERGY_TOLERANCE * scale and created > 0:
             step = self.step
+            G, servo = self._servo_diagnosis()  # in the state that broke the balance, before the rollback
             self._restore(backup)
             self.step = backup_step = step - self._last_block
             self._residual_ref = ref
             dtc = self.critical_time_step()
             msg = (f"steps {backup_step}..{step}: the integrator created {created:.3g} J "
-                   f"({created / scale:.2g} of the energy scale {scale:.3g} J); dt {self.dt:.2e} s is "
-                   f"{self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s")
-            raise InstabilityError(msg, step=step, cause="energy")
+                   f"({created / scale:.2g} of the energy scale {scale:.3g} J); "
+                   + (servo or f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"))
+            raise InstabilityError(msg, step=step, cause="energy", servo_loop_gain=G)
         return m
+
+    def _servo_diagnosis(self):
+        """(G, message) if the stress servo's loop gain G (servo_loop_gain) is SERVO_SUSPECT_GAIN or more, else
+        (None, ""): a servo that rings makes the cell rate flip sign every step, which no time step estimate shows.
+        The message names the servo gain and the damping in SERVO_GAIN_WORDS and DAMPING_WORDS (a caller that knows
+        their config fields puts those in: stages.common.servo_named), and dt only where it is near its limit."""
+        G = self.servo_loop_gain() if np.all(np.isfinite(self._s)) else 0.0
+        if not G >= SERVO_SUSPECT_GAIN:
+            return None, ""
+        gain = float(self._ctrl_sig[6])
+        dtc = self.critical_time_step()
+        return G, (f"the stress servo's loop gain is {G:.2f}: above 1 its cell rate flips sign every step and grows "
+                   f"(the stress it reads answers the rate within a step, mostly through the contact dashpots); lower "
+                   f"{SERVO_GAIN_WORDS} (now {gain:.3g}) to {0.5 * gain / G:.2g} or less (the loop gain is "
+                   f"proportional to it), or {DAMPING_WORDS}"
+                   + (f"; dt {self.dt:.2e} s is also {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
+                      if self.dt > 0.8 * dtc else ""))
 
     def _instability(self, code, step, idx, nl):
         dtc = self.critical_time_step()
-        hint = (f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
-                + ("" if self.dt > 0.8 * dtc else "; check the loading/servo rate and initial overlaps"))
+        G, servo = self._servo_diagnosis()  # of the rolled-back state: the failed step's is partly advanced
+        hint = servo or (f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
+                         + ("" if self.dt > 0.8 * dtc else "; check the loading/servo rate and initial overlaps"))
         if code == ERR_OVERLAP:
             i, j = int(nl.i[idx]), int(nl.j[idx])
             msg = (f"step {step}: contact {idx} (discs {i}, {j}) overlap exceeded {_OVERLAP_FRACTION} x the "
                    f"smaller radius; {hint}")
-            return InstabilityError(msg, step=step, cause="overlap", contact=idx, particle=i)
+            return InstabilityError(msg, step=step, cause="overlap", contact=idx, particle=i, servo_loop_gain=G)
         if code == ERR_NONFINITE and idx < 0:
             msg = (f"step {step}: the servo's cell rate is NaN: the stress it reads (the contact moment) is NaN, "
                    f"from a NaN force; check positions, velocities and contact springs for NaN")
@@ -541,7 +585,7 @@ class Simulation:
         what = ("non-finite velocity or spin" if code == ERR_NONFINITE else
                 f"moved more than {_JUMP_FRACTION} x its radius in one step")
         msg = f"step {step}: disc {idx} {what}; {hint}"
-        return InstabilityError(msg, step=step, cause=cause, particle=idx)
+        return InstabilityError(msg, step=step, cause=cause, particle=idx, servo_loop_gain=G)
 
     def run(self, n_steps, control, *, record_every, progress=None):
         """Advance n_steps in blocks of record_every steps (one numba call per block); returns records

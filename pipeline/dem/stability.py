@@ -28,15 +28,17 @@ class InstabilityError(RuntimeError):
 
     Attributes: step (int, global step number), particle (int or None), contact (int or None,
     index into the pair list at that step), cause (str: 'overlap', 'non-finite', 'jump', or
-    'energy' when a block created energy, see Simulation._check_energy).
+    'energy' when a block created energy, see Simulation._check_energy), servo_loop_gain (float, or None: the
+    stress servo's loop gain when it, not the time step, is the likely cause: Simulation.servo_loop_gain).
     """
 
-    def __init__(self, message, *, step, cause, particle=None, contact=None):
+    def __init__(self, message, *, step, cause, particle=None, contact=None, servo_loop_gain=None):
         super().__init__(message)
         self.step = step
         self.cause = cause
         self.particle = particle
         self.contact = contact
+        self.servo_loop_gain = servo_loop_gain
 
 
 def disc_masses(radii, density, thickness):
@@ -50,3 +52,43 @@ def critical_time_step(radii, density, thickness, kn, kt, *, max_contacts=5):
     2 sqrt(m_min / (max_contacts (2 kn + 6 kt))), m_min the mass of the smallest disc."""
     m_min = float(disc_masses(radii, density, thickness).min())
     return 2.0 * np.sqrt(m_min / (max_contacts * (2.0 * kn + 6.0 * kt)))
+
+
+#: a stress servo loop gain from which an instability is put down to the servo (Simulation.servo_loop_gain; 1 is the
+#: linear limit, and the contacts, which set the gain, change within a block of steps)
+SERVO_SUSPECT_GAIN = 0.9
+
+#: how an instability message put down to the servo names its gain and the damping (Simulation._servo_diagnosis);
+#: a caller that knows their config fields replaces them (stages.common.servo_named)
+SERVO_GAIN_WORDS, DAMPING_WORDS = "the servo gain", "the contacts' normal damping"
+
+#: contacts per disc and solid fraction the servo estimate assumes (servo_loop_gain_estimate): 5 as in the critical
+#: time step's bound, above the 3.7 - 4.3 the pipeline's packings have, which makes up for the grading's larger discs
+#: (a contact's dashpot term weighs ~ d^3): the estimate came out 1.0 - 1.2 x the gains the stages measured
+SERVO_COORDINATION, SERVO_SOLID_FRACTION = 5.0, 0.84
+
+
+def servo_loop_gain_estimate(*, servo_gain, dt, kn, kt, normal_damping, tangential_damping, friction, mass, axes,
+                             coordination=SERVO_COORDINATION, solid_fraction=SERVO_SOLID_FRACTION):
+    """The stress servo's loop gain G (1) in a dense packing of equal discs of ``mass`` (kg), before any contact
+    exists; Simulation.servo_loop_gain measures it in the actual contacts, and says why above 1 the servo's cell
+    rate flips sign every step and grows: G = largest eigenvalue of servo_gain thickness / (kn dt) (D + E dt / 2),
+    D the dashpots' and E the springs' answer of the stress to the cell rate within a step (measure.servo_response).
+
+    For Z contacts per disc and solid fraction phi, the contacts per area times d^2 are 2 Z phi / pi, and with
+    isotropic normals <n_x^4> = 3/8, <n_x^2 n_y^2> = 1/8, with n_part = c_n + kn dt / 2, t_part = c_t + kt dt / 2:
+        one stress axis:   (D + E dt / 2) thickness = (2 Z phi / pi) (3/8 n_part + 1/8 t_part)
+        two stress axes:   (D + E dt / 2) thickness = (2 Z phi / pi) max(n_part / 2, (n_part + t_part) / 4)
+                           (the isotropic and the deviatoric mode)
+    c_n = 2 beta_n sqrt(m kn / 2), c_t = 2 beta_t sqrt(m kt / 2); without friction no tangential term (every contact
+    slides). So G grows with the disc size (c ~ sqrt(m) ~ d) and with 1 / dt."""
+    cn = 2.0 * normal_damping * np.sqrt(mass * kn / 2.0)
+    n_part = cn + 0.5 * kn * dt
+    t_part = (2.0 * tangential_damping * np.sqrt(mass * kt / 2.0) + 0.5 * kt * dt) if friction > 0 else 0.0
+    if axes == 1:
+        angular = 3.0 / 8.0 * n_part + 1.0 / 8.0 * t_part
+    elif axes == 2:
+        angular = max(n_part / 2.0, (n_part + t_part) / 4.0)
+    else:
+        raise ValueError(f"axes must be 1 or 2 (stress-controlled axes), got {axes!r}")
+    return float(servo_gain * 2.0 * coordination * solid_fraction / np.pi * angular / (kn * dt))

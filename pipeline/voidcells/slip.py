@@ -83,7 +83,11 @@ def slip_statistics(phi, area, top_fraction: float = TOP_FRACTION):
     neg = float(a[p < 0].sum() / A)
     n_top = int(np.ceil(top_fraction * p.size - 1e-9))
     order = np.lexsort((np.arange(p.size), -np.abs(p)))[:n_top]
-    w = a * np.abs(p)
+    mag = np.abs(p)
+    big = mag.max()
+    if 0 < big < np.inf:  # |phi| scaled by a power of two into [0.5, 1): exact, and A |phi| cannot underflow
+        mag = np.ldexp(mag, -int(np.frexp(big)[1]))
+    w = a * mag
     tot = w.sum()
     share = float(w[order].sum() / tot) if tot > 0 else float("nan")
     return {

@@ -124,3 +124,104 @@ def test_kinetic_energies_of_given_velocities():
     with np.errstate(over="ignore"):  # 1e200 ** 2 overflows to inf in both
         np.testing.assert_array_equal(speed2(odd).view(np.int64), (odd ** 2).sum(1).view(np.int64))
     np.testing.assert_array_equal(speed2(v).view(np.int64), (v ** 2).sum(1).view(np.int64))
+
+
+class TestServoResponse:
+    """measure.servo_response (D, E) against the contact law itself: the stress of one force evaluation with a cell
+    rate L = diag(rate_0, rate_1), less that without. With dt = 0 (no spring increment, no cell change) the
+    difference is -D rate, exactly linear while no dashpot clips the normal force; with the dashpots off and the
+    cell moved by L dt, it is -E dt rate up to the terms of order sigma / E that servo_response leaves out."""
+
+    @staticmethod
+    def _stress_at(sim, rates, dt):
+        nl, la, k = sim._nl, sim._law_arr, sim.kernels()
+        Hdot = np.diag(np.asarray(rates) * np.diag(sim._H))
+        H = sim._H + Hdot * dt
+        M = np.zeros((2, 2))
+        k.pair_damping(nl.meta[0], nl.i, nl.j, sim._inv_m, la[0], la[3], sim._cdamp)
+        k.pair_forces(nl.meta[0], nl.i, nl.j, nl.S, sim._s, sim._v, sim._w, sim._r, sim._inv_m, H, Hdot,
+                      nl.spring.copy(), sim._fpair, sim._tcp, sim._delta.copy(), sim._fn, sim._inc.copy(),
+                      sim._cdamp, la[0], la[1], la[2], la[3], la[4], dt, np.inf, la[2] > 0, True, False, sim._F,
+                      sim._tq, M, sim._energy.copy())
+        return M @ H.T / (abs(np.linalg.det(H)) * sim.thickness)
+
+    @staticmethod
+    def _scene(packing, friction, beta_n, beta_t):
+        law = ContactLaw(KN, KT, friction, normal_damping=beta_n, tangential_damping=beta_t)
+        sim = Simulation.from_state(packing, density=RHO, thickness=THICK, law=law, dt=1e-6)
+        sim.threads = 1
+        nl = sim._nl
+        if friction:  # every other contact's spring past its Coulomb cap: those slide, without tangential terms
+            k = np.flatnonzero(sim._inc[:nl.n_pairs])[::2]
+            nl.spring[k] = 1.5 * friction * KN * sim._delta[k] * np.where(k % 4 == 0, 1.0, -1.0)
+        return sim
+
+    @staticmethod
+    def _response(sim):
+        from pipeline.dem.measure import servo_response
+        nl, law = sim._nl, sim.law
+        return servo_response(nl.meta[0], nl.i, nl.j, nl.S, sim._s, sim._H, sim._inv_m, sim._inc, sim._delta,
+                              nl.spring, law.kn, law.kt, law.friction, law.normal_damping, law.tangential_damping,
+                              sim.thickness)
+
+    @pytest.mark.parametrize("friction, beta_t", [(0.0, 0.0), (0.5, 0.2)], ids=["normal dashpots", "both dashpots"])
+    def test_the_dashpots_answer_as_the_contact_law_does(self, packing, friction, beta_t):
+        sim = self._scene(packing, friction, 0.3, beta_t)
+        D, _ = self._response(sim)
+        base = self._stress_at(sim, (0.0, 0.0), 0.0)
+        rate = 1e-3  # 1/s: ~1e-6 m/s at the contacts, far below any clip
+        for b in range(2):
+            got = -(self._stress_at(sim, np.eye(2)[b] * rate, 0.0) - base) / rate
+            np.testing.assert_allclose([got[0, 0], got[1, 1]], D[:, b], rtol=1e-5)
+        assert np.all(np.linalg.eigvalsh(D) > 0)
+        if beta_t == 0:  # normal dashpots alone: D_01 = (1/V) sum c_n b_x^2 b_y^2 / |b|^2 > 0
+            assert D[0, 1] > 0
+
+    def test_the_springs_answer_with_the_affine_stiffness(self, packing):
+        sim = self._scene(packing, 0.0, 0.0, 0.0)
+        D, E = self._response(sim)
+        np.testing.assert_array_equal(D, 0.0)
+        dt, rate = 1e-6, 1e-3
+        base = self._stress_at(sim, (0.0, 0.0), dt)
+        sigma = float(np.trace(base)) / 2
+        for b in range(2):
+            got = -(self._stress_at(sim, np.eye(2)[b] * rate, dt) - base) / (rate * dt)
+            # left out: the change of b and V, of order sigma (here ~1 % of E)
+            np.testing.assert_allclose([got[0, 0], got[1, 1]], E[:, b], rtol=0, atol=3 * sigma)
+            assert 3 * sigma < 0.05 * E[b, b]
+
+    def test_a_spring_the_law_left_at_its_cap_counts_as_sliding(self, packing):
+        """A sliding spring is stored at the cap mu (kn delta), rounded as the law rounds it (mu kn delta rounds
+        otherwise for many contacts at mu = 0.3): no tangential terms, as without friction."""
+        with_friction = self._scene(packing, 0.3, 0.3, 0.2)
+        nl = with_friction._nl
+        k = np.flatnonzero(with_friction._inc[:nl.n_pairs])
+        nl.spring[k] = 0.3 * (KN * with_friction._delta[k]) * np.where(k % 2 == 0, 1.0, -1.0)
+        assert np.any(0.3 * KN * with_friction._delta[k] != 0.3 * (KN * with_friction._delta[k]))
+        D, E = self._response(with_friction)
+        D0, E0 = self._response(self._scene(packing, 0.0, 0.3, 0.2))
+        np.testing.assert_array_equal(D, D0)
+        np.testing.assert_array_equal(E, E0)
+
+    def test_the_sticking_springs_add_their_tangential_stiffness(self, packing):
+        """With a small friction coefficient the tangential forces are small (so are their terms of order sigma), but
+        a sticking spring's stiffness kt is whole: the friction scene's response less the frictionless one's is
+        the tangential part of E, sliding contacts (half of them) left out. The rate is small enough that no
+        sticking spring reaches its cap within the step."""
+        dt, rate = 1e-6, 1e-5
+        got, E = [], []
+        for friction in (0.0, 1e-3):
+            sim = self._scene(packing, friction, 0.0, 0.0)
+            sim._v[:] = 0.0  # at rest, so that only the cell's rate moves the tiny springs (none starts to slide)
+            sim._w[:] = 0.0
+            if friction:  # _scene's springs at 1.5 x the cap: those contacts slide
+                assert np.sum(np.abs(sim._nl.spring) > 0) > 0.4 * np.sum(sim._inc[:sim._nl.n_pairs])
+            base = self._stress_at(sim, (0.0, 0.0), dt)
+            got.append([-(self._stress_at(sim, np.eye(2)[b] * rate, dt) - base) / (rate * dt) for b in range(2)])
+            E.append(self._response(sim)[1])
+        tangential = E[1] - E[0]
+        for b in range(2):
+            diff = got[1][b] - got[0][b]
+            # the sliding springs' forces (1.5e-3 of the normal ones) still add terms of order 1e-3 sigma
+            np.testing.assert_allclose([diff[0, 0], diff[1, 1]], tangential[:, b], rtol=1e-3)
+        assert tangential[0, 0] > 0 and tangential[1, 1] > 0 and tangential[0, 1] == pytest.approx(-tangential[0, 0])

@@ -190,3 +190,64 @@ def test_a_nan_spring_is_named_not_the_discs():
     with pytest.raises(ValueError, match=r"initial contact springs are not all finite \(the first at row 0\)"):
         Simulation(pos, np.full(3, 0.5 * D50), np.diag([0.04, 0.04]), density=RHO, thickness=THICK,
                    law=ContactLaw(KN, KT, 0.5, normal_damping=0.1), dt=1e-6, contacts=contacts)
+
+
+class TestServoLoopGain:
+    """Simulation.servo_loop_gain against the servo itself: the cell rate's step-to-step change is multiplied by
+    about -G each step, so it dies out below G = 1 and grows above (the dashpots and the springs' affine stiffness
+    both count: without the springs' part the unstable case would read below 1)."""
+
+    @staticmethod
+    def _control(gain, target, axes=1):
+        return CellControl(("stress", "strain" if axes == 1 else "stress"), strain_rate=(0.0, 0.0),
+                           target_stress=(target, target if axes == 2 else 0.0), servo_gain=gain,
+                           max_strain_rate=np.inf)
+
+    @pytest.mark.parametrize("axes", [1, 2], ids=["one axis", "two axes"])
+    @pytest.mark.parametrize("G", [0.9, 1.1])
+    def test_the_cell_rate_flips_sign_every_step_and_grows_iff_the_gain_passes_one(self, packing, G, axes):
+        """With two stress axes a step in both targets drives the isotropic mode, whose eigenvalue (~4/3 of one
+        axis's) is G."""
+        from pipeline.dem.measure import servo_response
+        law = ContactLaw(KN, KT, 0.0, normal_damping=0.3)
+        sim = Simulation.from_state(packing, density=RHO, thickness=THICK, law=law, dt=1e-6)
+        s0 = np.trace(sim.measure()["stress"]) / 2
+        per_gain = sim.servo_loop_gain(self._control(1.0, s0, axes))  # G is proportional to the servo gain
+        control = self._control(G / per_gain, s0 * (1 + 1e-4), axes)  # a small step in the target starts the servo
+        assert sim.servo_loop_gain(control) == pytest.approx(G)
+        rates = []
+        for _ in range(40):
+            sim.run(1, control, record_every=1)
+            st = sim.state()
+            rates.append(np.mean((np.diag(st["cell_rate"]) / np.diag(st["cell"]))[:axes]))
+        change = np.diff(rates)[10:]
+        assert np.all(change[1:] * change[:-1] < 0)  # flips sign every step
+        growth = np.median(np.abs(change[2:] / change[:-2])) ** 0.5  # per step
+        assert growth == pytest.approx(G, abs=0.03)  # the root of lambda^2 - (1 - a - G_d) lambda - G_d near -G
+        if G > 1 and axes == 1:
+            nl = sim._nl
+            D, _ = servo_response(nl.meta[0], nl.i, nl.j, nl.S, sim._s, sim._H, sim._inv_m, sim._inc, sim._delta,
+                                  nl.spring, KN, KT, 0.0, 0.3, 0.0, THICK)
+            assert control.servo_gain * THICK / (KN * sim.dt) * D[0, 0] < 1.0
+
+    def test_none_without_a_stress_axis(self, packing):
+        sim = Simulation(packing["positions"], packing["radii"], packing["cell"], density=RHO, thickness=THICK,
+                         law=ContactLaw(KN, KT, 0.0, 0.3), dt=1e-6)
+        assert sim.servo_loop_gain() == 0.0  # no control run yet
+        assert sim.servo_loop_gain(CellControl(("strain", "strain"), strain_rate=(0.0, 1.0))) == 0.0
+        assert sim.servo_loop_gain(self._control(0.1, 1e6)) > 0.0
+
+    @pytest.mark.parametrize("mode", [("stress", "strain"), ("stress", "stress")], ids=["one axis", "two axes"])
+    def test_the_config_estimate_lies_near_the_measured_gain(self, packing, mode):
+        """servo_loop_gain_estimate (the config's check: Z = 5 contacts per disc of the d50 size, no grading) against
+        the gain measured in a dense frictionless packing (Z = 4.3, sizes uniform in 0.5 - 1.5 d50, whose larger
+        discs weigh more than the paper grading's: there the estimate is 1.0 - 1.2 x the stages' gains)."""
+        from pipeline.dem import servo_loop_gain_estimate
+        law = ContactLaw(KN, KT, 0.0, normal_damping=0.3)
+        sim = Simulation.from_state(packing, density=RHO, thickness=THICK, law=law, dt=1e-6)
+        control = CellControl(mode, strain_rate=(0.0, 0.0), target_stress=(2.5e6, 2.5e6), servo_gain=0.1)
+        measured = sim.servo_loop_gain(control)
+        estimate = servo_loop_gain_estimate(servo_gain=0.1, dt=1e-6, kn=KN, kt=KT, normal_damping=0.3,
+                                            tangential_damping=0.0, friction=0.0, axes=mode.count("stress"),
+                                            mass=RHO * np.pi * (D50 / 2) ** 2 * THICK)
+        assert 0.9 * measured < estimate < 1.5 * measured

@@ -1,5 +1,6 @@
 """Config loading: defaults, extends, overrides, and a clear error for every bad input."""
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -102,6 +103,50 @@ class TestBadInput:
     def test_unstable_dt_allowed_explicitly(self, tmp_path):
         p = write(tmp_path, "integration:\n  dt: 1.0e-5\n  allow_unstable_dt: true\n")
         assert load_config(p).dt_ratio > 1
+
+    def test_cross_check_messages_read_without_pydantics_prefix(self, tmp_path):
+        with pytest.raises(ConfigError) as ei:
+            load_config(write(tmp_path, "consolidation:\n  confining_stress: 3\n"))
+        assert "\n  consolidation.confining_stress = 3 Pa" in str(ei.value)
+        assert "Value error" not in str(ei.value) and "top level" not in str(ei.value)
+
+
+class TestServoLoopGain:
+    """The stress servos' estimated loop gains (pipeline.dem.servo_loop_gain_estimate): above 1 the config is refused,
+    naming each stage's servo gain and a value that passes."""
+
+    def test_the_paper_servos_are_far_from_ringing(self):
+        gains = load_config(REPO_CONFIGS / "paper.yaml").servo_loop_gains
+        assert set(gains) == {"packing", "consolidation", "biaxial"}
+        assert all(0 < g < 0.25 for g in gains.values())
+
+    def test_large_discs_are_refused_with_the_gains_that_pass(self):
+        """The gain grows as d50 (the dashpots go with sqrt(mass)): at 12.5 x the paper's d50 the packing and biaxial
+        servos pass 1, the consolidation's (gain 0.02) does not."""
+        with pytest.raises(ConfigError) as ei:
+            load_config(REPO_CONFIGS / "smoke.yaml", ["scene.d50=0.05"])
+        msg = str(ei.value)
+        assert "packing.servo_gain = 0.05 gives 1.2" in msg and "biaxial.servo_gain = 0.1 gives 1.8" in msg
+        assert "consolidation.servo_gain" not in msg and "allow_unstable_servo" in msg
+        fixes = [f"{k}.servo_gain={v}" for k, v in re.findall(r"(\w+)\.servo_gain = [\d.]+ gives [\d.]+: lower it "
+                                                              r"to ([\d.e-]*\d) or less", msg)]
+        assert len(fixes) == 2
+        gains = load_config(REPO_CONFIGS / "smoke.yaml", ["scene.d50=0.05"] + fixes).servo_loop_gains  # typed back
+        assert 0.95 < max(gains.values()) <= 1.0
+
+    def test_a_ringing_servo_is_allowed_explicitly(self):
+        cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["scene.d50=0.05", "integration.allow_unstable_servo=true"])
+        assert cfg.servo_loop_gains["biaxial"] > 1
+
+    def test_a_smaller_time_step_raises_the_gain(self):
+        """The dashpots' part of G goes as 1 / dt (the servo's rate is gain (sigma - target) / (kn / thickness) / dt;
+        the springs' part does not): a tenth of the paper's dt makes the biaxial servo ring."""
+        base = load_config(REPO_CONFIGS / "paper.yaml").servo_loop_gains["biaxial"]
+        with pytest.raises(ConfigError, match="biaxial.servo_gain = 0.1 gives"):
+            load_config(REPO_CONFIGS / "paper.yaml", ["integration.dt=1e-7"])
+        small = load_config(REPO_CONFIGS / "paper.yaml",
+                            ["integration.dt=1e-7", "integration.allow_unstable_servo=true"])
+        assert small.servo_loop_gains["biaxial"] > 7 * base
 
 
 _values = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.floats(allow_nan=True),

@@ -151,10 +151,9 @@ class TestStability:
         row = study._stability_case((cfg.model_dump_json(), "broken case", 30))
         assert row["outcome"] == "crashed" and row["message"].startswith("KeyError")
 
-    def test_grading_cases_run_at_the_configured_dt_ratio(self, monkeypatch):
-        """The configs stability() hands to its cases: the two gradings (other smallest discs, so another
-        dt_crit) at the paper config's dt / dt_crit, a dt case at its own ratio."""
-        cfg = load_config(PAPER)
+    @staticmethod
+    def _stability_with_fake_runs(monkeypatch, cfg):
+        """study.stability(cfg) with every case that reaches a run recorded, not run: (dataset, {name: config})."""
         seen = {}
 
         def case(args):
@@ -163,7 +162,13 @@ class TestStability:
             return {"case": name, "outcome": "stable", "message": ""}
         monkeypatch.setattr(study, "_stability_case", case)
         monkeypatch.setattr(study, "_pool", lambda: ThreadPoolExecutor(max_workers=1))
-        study.stability(cfg, {})
+        return study.stability(cfg, {}).dataset, seen
+
+    def test_grading_cases_run_at_the_configured_dt_ratio(self, monkeypatch):
+        """The configs stability() hands to its cases: the two gradings (other smallest discs, so another
+        dt_crit) at the paper config's dt / dt_crit, a dt case at its own ratio."""
+        cfg = load_config(PAPER)
+        _, seen = self._stability_with_fake_runs(monkeypatch, cfg)
         for name in ("monodisperse (size ratio 1)", "wide grading (size ratio 10)"):
             assert seen[name].dt_ratio == pytest.approx(cfg.dt_ratio, rel=1e-12), name
             assert seen[name].dt_critical != cfg.dt_critical
@@ -173,6 +178,26 @@ class TestStability:
         full = seen["4000 discs to 0.25, dt/dt_crit = 1.5"]
         assert full.dt_ratio == pytest.approx(1.5, rel=1e-12) and full.integration.allow_unstable_dt
         assert full.model_dump(exclude={"integration"}) == cfg.model_dump(exclude={"integration"})
+
+    def test_the_servo_cases_are_refused_or_let_past_the_check(self, monkeypatch):
+        """d50 x 10 is refused by the servo check (its row says why and gives the estimate); the cases let past it
+        reach the run with estimates above 1."""
+        cfg = load_config(PAPER)
+        ds, seen = self._stability_with_fake_runs(monkeypatch, cfg)
+        row = {k: ds[k].values[list(ds.case.values).index("d50 x 10 (servo loop gain > 1)")] for k in ds.data_vars}
+        assert row["outcome"] == "refused by the config" and "biaxial.servo_gain = 0.1 gives" in row["message"]
+        assert row["servo_loop_gain_estimate"] > 1 and "d50 x 10 (servo loop gain > 1)" not in seen
+        assert row["dt_over_dt_critical"] == pytest.approx(cfg.dt_ratio / 10)  # dt_crit goes as d
+        for name in ("d50 x 10, past the servo check", "d50 x 15, past the servo check",
+                     "dt/dt_crit = 0.03, past the servo check"):
+            assert seen[name].integration.allow_unstable_servo and max(seen[name].servo_loop_gains.values()) > 1
+        assert not seen["baseline"].integration.allow_unstable_servo
+
+    def test_an_open_balance_names_a_ringing_servo(self):
+        m = {"energy_balance_closed": False, "energy_balance_broken_at_axial_strain": 0.001,
+             "energy_closure_worst": 0.2, "servo_loop_gain_max": 1.47}
+        assert study._balance_message("energy balance open", m).endswith("the sigma11 servo's loop gain reached 1.47")
+        assert "servo" not in study._balance_message("energy balance open", {**m, "servo_loop_gain_max": 0.2})
 
     def test_each_case_gets_a_budget_in_proportion_to_its_scene(self, monkeypatch):
         """300 s for the small scene and the paper's (4000 discs to 25 %); four times that for 16000 discs."""

@@ -164,7 +164,7 @@ BAD = {
     "missing section": ("base: {base}\nvariants: [{{contct.friction: 0.3}}]\n", "'contct.friction' is not a config field"),
     "invalid value": ("base: {base}\ngrid: {{contact.friction: [0.3, -1.0]}}\n", "contact.friction"),
     "duplicate": ("base: {base}\nvariants: [{{scene.seed: 1}}, {{scene.seed: 1}}]\n", "are the same"),
-    "duplicate spelt two ways": ("base: {base}\ngrid: {{integration.dt: [1e-7, 1.0e-7]}}\n", "give the same config"),
+    "duplicate spelt two ways": ("base: {base}\ngrid: {{integration.dt: [5e-7, 5.0e-7]}}\n", "give the same config"),
     "missing base": ("base: nowhere.yaml\ngrid: {{scene.seed: [1]}}\n", "not found"),
     "one folder name for two variants": ("base: {base}\nvariants: [{{figures.formats: [png, pdf]}}, "
                                          "{{figures.formats: [png_pdf]}}]\n", "differ but get the same folder name"),

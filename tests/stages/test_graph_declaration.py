@@ -12,9 +12,10 @@ BY_NAME = {s.name: s for s in STAGES + STUDIES}
 
 
 @pytest.mark.parametrize("field, value", [("integration.max_dt_fraction", 0.6),
-                                          ("integration.allow_unstable_dt", True)])
-def test_the_time_step_limit_keys_no_stage_but_the_stability_study(field, value):
-    """Only the config's validation reads the limit: a looser one re-runs nothing; the stability study reports
+                                          ("integration.allow_unstable_dt", True),
+                                          ("integration.allow_unstable_servo", True)])
+def test_the_validation_limits_key_no_stage_but_the_stability_study(field, value):
+    """Only the config's validation reads the limits: a looser one re-runs nothing; the stability study reports
     what the validator accepts, so it does re-run."""
     base, looser = load_config(PAPER), load_config(PAPER, [f"{field}={value}"])
     for name in ("packing", "consolidation", "biaxial"):

@@ -1,4 +1,6 @@
-"""stages/packing.py: the random gas's numbering along a Morton curve, and when the stage applies it."""
+"""stages/packing.py: the random gas's numbering along a Morton curve, when the stage applies it, and a ringing servo."""
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -91,3 +93,22 @@ class TestStageNumbering:
         assert gaps["always"] < 0.05 * 200 < 0.2 * 200 < gaps["default"]
         # the same drawn discs either way
         assert np.array_equal(np.sort(packings["always"]["radii"].values), np.sort(packings["default"]["radii"].values))
+
+
+class TestRingingServo:
+    """A packing whose servo rings (allowed past the config's check) stops with a message that blames the servo,
+    names its config field and says how far to lower it, not the time step (0.016 x its critical estimate here)."""
+
+    def test_stops_naming_packing_servo_gain(self):
+        from pipeline.dem import InstabilityError
+        cfg = load_config("configs/smoke.yaml", ["scene.particles=100", "scene.d50=0.08",
+                                                 "integration.allow_unstable_servo=true"])
+        assert cfg.servo_loop_gains["packing"] > 1.5
+        with pytest.raises(InstabilityError) as ei:
+            packing.compute(cfg, {})
+        err = ei.value
+        assert err.servo_loop_gain >= 0.9 and err.cause == "energy"
+        msg = str(err)
+        assert "the stress servo's loop gain is" in msg and "critical estimate" not in msg
+        suggested = float(re.search(r"lower packing\.servo_gain \(now 0\.05\) to ([\d.e-]+) or less", msg).group(1))
+        assert suggested < cfg.packing.servo_gain / err.servo_loop_gain and msg.endswith("or contact.normal_damping")

@@ -125,6 +125,11 @@ class TestSlipStatistics:
             assert s["top_area_fraction"] - 1e-12 <= 1
             assert 0 <= s["top_share"] <= 1 + 1e-12
 
+    def test_a_subnormal_field_still_has_its_shares(self):
+        """A |phi| underflows to 0 for phi = 5e-324 (found by test_bounds): the shares are those of any scaled field."""
+        s = slip_statistics([5e-324, 0.0, 5e-324], [0.5, 1.0, 1.5])
+        assert s["top_share"] == pytest.approx(0.25) and s["top_area_fraction"] == pytest.approx(1 / 6)
+
     def test_bad_input(self):
         with pytest.raises(ValueError):
             slip_statistics([1.0], [1.0, 2.0])
