@@ -51,6 +51,17 @@ def _tolerance(text: str) -> float:
     return value
 
 
+class _Once(argparse.Action):
+    """An option that may be given once: a second value would silently replace the first."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if getattr(namespace, f"_{self.dest}_given", False):
+            parser.error(f"{option_string} is given twice ({getattr(namespace, self.dest)} and {values}): give one "
+                         f"(a config can extend another with `extends:`, and --set overrides a field)")
+        setattr(namespace, f"_{self.dest}_given", True)
+        setattr(namespace, self.dest, values)
+
+
 def _stage_names() -> list[str]:
     from stages import STAGE_NAMES
     return STAGE_NAMES
@@ -62,10 +73,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def with_config(sp):
-        sp.add_argument("--config", default=DEFAULT_CONFIG, help=f"YAML config (default {DEFAULT_CONFIG})")
+        sp.add_argument("--config", default=DEFAULT_CONFIG, action=_Once,
+                        help=f"YAML config (default {DEFAULT_CONFIG})")
         sp.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                        help="override one config field (repeatable)")
-        sp.add_argument("--results", default="results", help="results root folder (default results/)")
+                        help="override one config field (repeatable, each field once)")
+        sp.add_argument("--results", default="results", action=_Once, help="results root folder (default results/)")
         return sp
 
     def _command(name, help):

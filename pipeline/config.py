@@ -413,8 +413,14 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     path = Path(path)
     data = _resolve(path)
     data.setdefault("name", path.stem)
+    given: dict[str, str] = {}
     for text in overrides:
         parts, value = parse_override(text)
+        key = ".".join(parts)
+        if key in given:  # the later would silently win
+            raise ConfigError(f"--set {key} is given twice ({given[key]!r} and {text!r}): give it once")
+        given[key] = text
         _apply_override(data, parts, value)
-    return build_config(data, str(path))
+    source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
+    return build_config(data, source)
 

@@ -21,6 +21,13 @@ class TestBadInput:
         (["all", "--config", "configs/smoke.yaml", "--set", "scene.partcles=10"], "scene.partcles: unknown field"),
         (["all", "--config", "configs/smoke.yaml", "--set", "integration.dt=1e-3"], "critical estimate"),
         (["run", "pakcing", "--config", "configs/smoke.yaml"], "invalid choice"),
+        (["all", "--config", "configs/smoke.yaml", "--config", "configs/paper.yaml"],
+         "--config is given twice (configs/smoke.yaml and configs/paper.yaml)"),
+        (["all", "--results", "elsewhere"], "--results is given twice"),  # the test adds its own
+        (["all", "--config", "configs/smoke.yaml", "--set", "scene.seed=2", "--set", "scene.seed=3"],
+         "--set scene.seed is given twice ('scene.seed=2' and 'scene.seed=3')"),
+        (["all", "--config", "configs/smoke.yaml", "--set", "scene.d50=0.05"],
+         "invalid config configs/smoke.yaml with --set scene.d50=0.05:\n  the stress servo's loop gain"),
     ])
     def test_exit_2_and_nothing_written(self, tmp_path, args, needle):
         r = cli(*args, "--results", str(tmp_path / "res"))
