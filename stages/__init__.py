@@ -54,7 +54,8 @@ STUDIES: list[Stage] = [
           code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_consolidation"),
     Stage("study_stability", "stiff and extreme scenes: stable, or stopped with a message",
           sections=_SIM, inputs=(), compute="pipeline.study:stability",
-          code=("pipeline/study.py",) + _SIM_CODE, extra_folder="study_stability"),
+          # the config's checks too: its table says which cases they refuse and what they estimate
+          code=("pipeline/study.py", "pipeline/config.py") + _SIM_CODE, extra_folder="study_stability"),
     Stage("study_band_clipping", "band angles with phi clipped at several quantiles of |phi|, against the slip stage's",
           sections=("slip",), inputs=("biaxial", "voidcells", "slip"), compute="pipeline.study:band_clipping",
           code=("pipeline/study.py", "stages/slip.py", "stages/voidcells.py", "pipeline/voidcells") + _COMMON,
