@@ -22,7 +22,7 @@ def round_down(x: float, digits: int = 2) -> float:
 
 
 #: a stage's estimated stress-servo loop gain above which the config is refused: the linear stability limit of the
-#: servo loop (pipeline.dem.stability.servo_loop_gain_estimate, an upper estimate of the gain the runs measure)
+#: servo loop (pipeline.dem.stability.servo_loop_gain_estimate; the runs measure it too, Simulation.servo_loop_gain)
 SERVO_LOOP_GAIN_LIMIT = 1.0
 
 
@@ -265,8 +265,9 @@ class PipelineConfig(Section):
         """Each servo-controlled stage's estimated stress-servo loop gain (1; pipeline.dem.servo_loop_gain_estimate
         for a d50 disc): packing and consolidation servo both axes, biaxial axis 1 only."""
         from pipeline.dem import servo_loop_gain_estimate
+        from pipeline.dem.stability import disc_masses
         s, c = self.scene, self.contact
-        mass = s.density * math.pi * (0.5 * s.d50) ** 2 * s.thickness
+        mass = float(disc_masses(0.5 * s.d50, s.density, s.thickness))
         common = dict(dt=self.integration.dt, kn=c.kn, kt=c.kn * c.kt_over_kn, normal_damping=c.normal_damping,
                       tangential_damping=c.tangential_damping, mass=mass)
         friction = {"packing": 0.0, "consolidation": max(self.consolidation.compaction_friction, c.friction),

@@ -54,8 +54,8 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
                 raise Interrupted(f"consolidation stopped in phase '{PHASES[k]}' at step {steps}; "
                                   f"checkpoint written to {checkpoint.path}")
         taken = compact(sim, target, kinetic_tol=c.kinetic_tolerance if k == 1 else None,
-                        label=f"consolidation: {PHASES[k]}", section="consolidation", steps_done=in_phase if k == phase else 0,
-                        on_chunk=on_chunk, **common)
+                        label=f"consolidation: {PHASES[k]}", section="consolidation",
+                        steps_done=in_phase if k == phase else 0, on_chunk=on_chunk, **common)
         if k == 0:
             steps_compaction = taken
     m = sim.measure()

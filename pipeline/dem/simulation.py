@@ -543,10 +543,8 @@ class Simulation:
             self._restore(backup)
             self.step = backup_step = step - self._last_block
             self._residual_ref = ref
-            dtc = self.critical_time_step()
             msg = (f"steps {backup_step}..{step}: the integrator created {created:.3g} J "
-                   f"({created / scale:.2g} of the energy scale {scale:.3g} J); "
-                   + (servo or f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"))
+                   f"({created / scale:.2g} of the energy scale {scale:.3g} J); " + (servo or self._dt_statement()))
             raise InstabilityError(msg, step=step, cause="energy", servo_loop_gain=G)
         return m
 
@@ -559,19 +557,21 @@ class Simulation:
         if not G >= SERVO_SUSPECT_GAIN:
             return None, ""
         gain = float(self._ctrl_sig[6])
-        dtc = self.critical_time_step()
         return G, (f"the stress servo's loop gain is {G:.2f}: above 1 its cell rate flips sign every step and grows "
                    f"(the stress it reads answers the rate within a step, mostly through the contact dashpots); lower "
                    f"{SERVO_GAIN_WORDS} (now {gain:.3g}) to {0.5 * gain / G:.2g} or less (the loop gain is "
                    f"proportional to it), or {DAMPING_WORDS}"
-                   + (f"; dt {self.dt:.2e} s is also {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
-                      if self.dt > 0.8 * dtc else ""))
+                   + (f"; {self._dt_statement(also=True)}" if self.dt > 0.8 * self.critical_time_step() else ""))
+
+    def _dt_statement(self, also=False):
+        """'dt ... s is [also] r x the critical estimate ... s', for the instability messages."""
+        dtc = self.critical_time_step()
+        return f"dt {self.dt:.2e} s is {'also ' if also else ''}{self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
 
     def _instability(self, code, step, idx, nl):
-        dtc = self.critical_time_step()
         G, servo = self._servo_diagnosis()  # of the rolled-back state: the failed step's is partly advanced
-        hint = servo or (f"dt {self.dt:.2e} s is {self.dt / dtc:.2g} x the critical estimate {dtc:.2e} s"
-                         + ("" if self.dt > 0.8 * dtc else "; check the loading/servo rate and initial overlaps"))
+        hint = servo or (self._dt_statement() + ("" if self.dt > 0.8 * self.critical_time_step() else
+                                                 "; check the loading/servo rate and initial overlaps"))
         if code == ERR_OVERLAP:
             i, j = int(nl.i[idx]), int(nl.j[idx])
             msg = (f"step {step}: contact {idx} (discs {i}, {j}) overlap exceeded {_OVERLAP_FRACTION} x the "

@@ -64,7 +64,8 @@ SERVO_GAIN_WORDS, DAMPING_WORDS = "the servo gain", "the contacts' normal dampin
 
 #: contacts per disc and solid fraction the servo estimate assumes (servo_loop_gain_estimate): 5 as in the critical
 #: time step's bound, above the 3.7 - 4.3 the pipeline's packings have, which makes up for the grading's larger discs
-#: (a contact's dashpot term weighs ~ d^3): the estimate came out 1.0 - 1.2 x the gains the stages measured
+#: (a contact's dashpot term weighs ~ d^3): the estimate came out 1.02 - 1.15 x the gains the paper run measured, and
+#: 0.76 - 1.15 x in the stability study's cases (low for a highly confined packing and a wide grading): a screen
 SERVO_COORDINATION, SERVO_SOLID_FRACTION = 5.0, 0.84
 
 
