@@ -29,7 +29,7 @@ packing:
   pressure: 2.5e5               # open: a twelfth of the confining stress: jammed, small overlaps
   local_damping: 0.7            # open: PFC's default for fast quasi-static compaction
   servo_gain: 5.0e-2
-  max_strain_rate: 50.0         # open: fast compaction of the gas: 35 500 steps (8-9 s) at 4000 discs
+  max_strain_rate: 50.0         # open: fast compaction of the gas: 35 500 steps (5 s) at 4000 discs
   stress_tolerance: 0.02
   unbalanced_tolerance: 1.0e-2  # open: jammed is enough here; consolidation equilibrates to 1e-4 (e0 0.1540 vs 0.1516 at 1e-3)
   max_steps: 400000

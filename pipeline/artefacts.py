@@ -131,7 +131,8 @@ def write_artefact(ds: xr.Dataset, path: str | Path, *, stage: str, config_json:
         "config": config_json,
         "upstream_sha256": json.dumps(upstream, sort_keys=True),
         "code_version": code_version,
-        "conventions": "SI units; stress and strain compression-positive; axis 1 = x, axis 2 = y",
+        "conventions": ("SI units unless a variable's units attribute names another (angles in degree); stress and "
+                        "strain compression-positive; axis 1 = x, axis 2 = y"),
     })
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -56,8 +56,10 @@ class _Once(argparse.Action):
 
     def __call__(self, parser, namespace, values, option_string=None):
         if getattr(namespace, f"_{self.dest}_given", False):
-            parser.error(f"{option_string} is given twice ({getattr(namespace, self.dest)} and {values}): give one "
-                         f"(a config can extend another with `extends:`, and --set overrides a field)")
+            hint = (" (a config can extend another with `extends:`, and --set overrides a field)"
+                    if self.dest == "config" else "")
+            parser.error(f"{option_string} is given twice ({getattr(namespace, self.dest)} and {values}): give one"
+                         f"{hint}")
         setattr(namespace, f"_{self.dest}_given", True)
         setattr(namespace, self.dest, values)
 

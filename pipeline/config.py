@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -30,8 +30,42 @@ class ConfigError(ValueError):
     """A configuration problem the user must fix; the CLI exits 2 with this message."""
 
 
+def _number_type(annotation) -> type | None:
+    """int or float if a field of this annotation holds numbers (also in a list or with None), else None."""
+    if annotation in (int, float):
+        return annotation
+    for arg in get_args(annotation):
+        found = _number_type(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _refuse_booleans(value, what: type) -> Any:
+    """value for a number field: a boolean refused (YAML reads yes/no/on/off/true/false as booleans, and pydantic
+    would take them as 1 and 0), and an integer written with an exponent ('1e5', which YAML leaves a string) read."""
+    if isinstance(value, bool):
+        raise ValueError("must be a number, not a boolean (YAML reads yes, no, on, off, true and false as booleans)")
+    if isinstance(value, list):
+        return [_refuse_booleans(v, what) for v in value]
+    if what is int and isinstance(value, str):
+        try:
+            x = float(value)
+        except ValueError:
+            return value  # pydantic's own message
+        if x.is_integer() and abs(x) <= 2 ** 53:  # exact as a float, so exactly this integer
+            return int(x)
+    return value
+
+
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _numbers_are_numbers(cls, value, info):
+        what = _number_type(cls.model_fields[info.field_name].annotation)
+        return value if what is None else _refuse_booleans(value, what)
 
 
 class SceneConfig(Section):
@@ -64,7 +98,7 @@ class ContactConfig(Section):
     kn: float = Field(2.5e8, gt=0, le=1e14, description="normal contact stiffness [N/m]")
     kt_over_kn: float = Field(0.25, ge=0, le=10.0, description="tangential / normal stiffness [1]")
     friction: float = Field(0.5, ge=0, le=1e6, description="Coulomb friction coefficient mu [1]")
-    normal_damping: float = Field(0.0, ge=0, lt=1.0, description="viscous normal damping, fraction of critical [1]")
+    normal_damping: float = Field(0.1, ge=0, lt=1.0, description="viscous normal damping, fraction of critical [1]")
     tangential_damping: float = Field(0.0, ge=0, lt=1.0, description="viscous tangential damping, fraction of critical [1]")
     local_damping: float = Field(0.0, ge=0, lt=1.0, description="Cundall local damping coefficient [1]")
 
@@ -121,14 +155,14 @@ class ConsolidationConfig(Section):
 class BiaxialConfig(Section):
     """Strain-controlled axis 2, stress-controlled axis 1 (paper Sec. 3)."""
 
-    inertial_number: float = Field(1e-3, gt=0, le=1.0,
+    inertial_number: float = Field(2e-4, gt=0, le=1.0,
                                    description="loading rate as I = eps_rate d50 sqrt(rho/p) [1]")
     final_axial_strain: float = Field(0.25, gt=0, lt=1.0, description="stop at this eps22 [1]")
     servo_gain: float = Field(0.1, gt=0, le=1.0, description="sigma11 servo gain [1]")
     max_strain_rate_factor: float = Field(10.0, gt=0, description="servo rate cap / axial rate [1]")
     local_damping: float = Field(0.0, ge=0, lt=1.0, description="Cundall damping during loading [1]")
     record_every_strain: float = Field(5e-4, gt=0, lt=0.1, description="time series interval in eps22 [1]")
-    snapshot_every_strain: float = Field(0.01, gt=0, lt=1.0, description="strain grid of snapshot pairs [1]")
+    snapshot_every_strain: float = Field(0.005, gt=0, lt=1.0, description="strain grid of snapshot pairs [1]")
     snapshot_increment: float = Field(2e-4, gt=0, lt=0.05,
                                       description="eps22 between the two snapshots of a pair [1]")
     critical_state_fraction: float = Field(
@@ -142,7 +176,8 @@ class BiaxialConfig(Section):
     @model_validator(mode="after")
     def _increments(self) -> "BiaxialConfig":
         if self.snapshot_increment >= self.snapshot_every_strain:
-            raise ValueError("snapshot_increment must be smaller than snapshot_every_strain")
+            raise ValueError(f"biaxial.snapshot_increment ({self.snapshot_increment:g}) must be smaller than "
+                             f"biaxial.snapshot_every_strain ({self.snapshot_every_strain:g})")
         return self
 
 
@@ -317,7 +352,8 @@ def read_yaml_mapping(path: Path, what: str = "config file", example: str = "con
                       top: str = "sections") -> dict[str, Any]:
     """A YAML file whose top level is a mapping; ConfigError for a missing file, bad syntax or another shape."""
     if not path.is_file():
-        raise ConfigError(f"{what} not found: {path} (give an existing YAML file, e.g. {example})")
+        found = "is a folder, not a file" if path.is_dir() else "not found"
+        raise ConfigError(f"{what} {found}: {path} (give an existing YAML file, e.g. {example})")
     try:
         data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
@@ -361,12 +397,22 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     key, raw = text.split("=", 1)
     parts = key.strip().split(".")
     if not all(parts):
-        raise ConfigError(f"--set {text!r}: empty name in {key!r}")
+        raise ConfigError(f"--set {text!r}: empty name in {key!r} (expected section.field=value, e.g. "
+                          f"--set scene.seed=2)")
     try:
         value = yaml.safe_load(raw)
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {text!r}: value is not valid YAML: {exc}") from None
     return parts, value
+
+
+def _leaves(parts: list[str], value: Any) -> list[tuple[list[str], Any]]:
+    """An override's single-field assignments: a mapping (``--set 'contact={friction: 0.3}'``) sets each field it
+    names, merged into the section as ``extends:`` merges, never replacing the section (whose other fields would
+    fall back to the models' defaults)."""
+    if not isinstance(value, dict):
+        return [(parts, value)]
+    return [leaf for k, v in value.items() for leaf in _leaves([*parts, str(k)], v)]
 
 
 def _apply_override(data: dict, parts: list[str], value: Any) -> None:
@@ -416,12 +462,12 @@ def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     data.setdefault("name", path.stem)
     given: dict[str, str] = {}
     for text in overrides:
-        parts, value = parse_override(text)
-        key = ".".join(parts)
-        if key in given:  # the later would silently win
-            raise ConfigError(f"--set {key} is given twice ({given[key]!r} and {text!r}): give it once")
-        given[key] = text
-        _apply_override(data, parts, value)
-    source = f"{path} with --set {' '.join(overrides)}" if overrides else str(path)
+        for parts, value in _leaves(*parse_override(text)):
+            key = ".".join(parts)
+            if key in given:  # the later would silently win
+                raise ConfigError(f"--set {key} is given twice ({given[key]!r} and {text!r}): give it once")
+            given[key] = text
+            _apply_override(data, parts, value)
+    source = f"{path} with {' '.join('--set ' + o for o in overrides)}" if overrides else str(path)
     return build_config(data, source)
 

@@ -22,7 +22,11 @@ def _open(path) -> xr.Dataset:
 
 def diff_datasets(a: xr.Dataset, b: xr.Dataset, rtol: float = 0.0, atol: float = 0.0,
                   ignore_attrs: tuple[str, ...] = ()) -> list[str]:
-    """Differences beyond |a - b| <= atol + rtol |b| (NaN equal to NaN); [] if none."""
+    """Differences beyond |a - b| <= atol + rtol |b| (NaN equal to NaN); [] if none. Two stages' artefacts differ in
+    that alone (a list of every variable of each would only hide it)."""
+    stages = a.attrs.get("stage"), b.attrs.get("stage")
+    if None not in stages and stages[0] != stages[1]:
+        return [f"artefacts of different stages: {stages[0]!r} and {stages[1]!r} (compare two artefacts of one stage)"]
     out: list[str] = []
     for k in sorted(set(a.attrs) | set(b.attrs)):
         if k in ignore_attrs:
@@ -49,12 +53,19 @@ def diff_datasets(a: xr.Dataset, b: xr.Dataset, rtol: float = 0.0, atol: float =
             x64, y64 = x.astype(np.float64), y.astype(np.float64)
             both_nan = np.isnan(x64) & np.isnan(y64)
             err = np.where(both_nan, 0.0, np.abs(x64 - y64))
-            bad = ~(err <= atol + rtol * np.abs(y64))
+            bad = ~both_nan & ~(err <= atol + rtol * np.abs(y64))  # not rtol * |NaN|: NaN equals NaN
             if bad.any():
-                idx = np.unravel_index(np.nanargmax(np.where(bad, err, -1.0)), err.shape) if err.ndim else ()
-                scale = np.maximum(np.abs(y64), np.finfo(float).tiny)
-                out.append(f"variable {n}: {int(bad.sum())} of {x.size} values differ; max abs {np.nanmax(err):.3g}"
-                           f" (at {tuple(int(i) for i in idx)}), max rel {np.nanmax(err / scale):.3g}")
+                at = lambda flat: tuple(int(i) for i in np.unravel_index(flat, err.shape)) if err.ndim else ()  # noqa: E731
+                one_nan = np.isnan(x64) != np.isnan(y64)  # NaN against a number: no size to the difference
+                numbers = bad & ~one_nan
+                line = f"variable {n}: {int(bad.sum())} of {x.size} values differ"
+                if numbers.any():
+                    scale = np.maximum(np.abs(y64), np.finfo(float).tiny)
+                    line += (f"; max abs {np.max(err[numbers]):.3g} (at {at(np.argmax(np.where(numbers, err, -1.0)))}),"
+                             f" max rel {np.max((err / scale)[numbers]):.3g}")
+                if one_nan.any():
+                    line += f"; {int(one_nan.sum())} NaN against a number (first at {at(np.argmax(one_nan))})"
+                out.append(line)
         elif not np.array_equal(x, y):
             out.append(f"variable {n}: {int(np.sum(x != y))} of {x.size} values differ")
     return out

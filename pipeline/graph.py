@@ -284,7 +284,15 @@ class Graph:
         # a stage that takes checkpoints turns Ctrl-C and SIGTERM into a flag it reads between chunks (it writes a
         # checkpoint, then raises Interrupted); any other stage is stopped at once, before it writes anything
         with graceful_interrupt() if ckpt is not None else contextlib.nullcontext():
-            out = compute(self.config, inputs, **kwargs)
+            try:
+                out = compute(self.config, inputs, **kwargs)
+            except Exception as exc:
+                from pipeline.dem import InstabilityError  # loaded already: the stage's compute imports the engine
+                if ckpt is not None and isinstance(exc, (StageError, InstabilityError)):
+                    # this config's own outcome: a re-run would end the same way and a changed config has another
+                    # key, so the checkpoint could only be resumed into the same failure, or be left behind
+                    ckpt.clear()
+                raise
             stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, stop after
         wall = time.perf_counter() - t0
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,

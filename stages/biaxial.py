@@ -120,6 +120,11 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
               f"{metrics['energy_balance_broken_at_axial_strain']:.4g}: worst |W - dE - D| / W = "
               f"{metrics['energy_closure_worst']:.3g} > biaxial.energy_closure_tolerance = "
               f"{cfg.biaxial.energy_closure_tolerance:g} ({fix})", file=sys.stderr, flush=True)
+    if not metrics["critical_state_after_peak"]:
+        print(f"  [biaxial] WARNING: the critical-state window (eps22 >= {100 * ds.attrs['critical_state_from_strain']:.3g} %"
+              f") holds the peak (eps22 = {100 * metrics['axial_strain_at_peak']:.3g} %): critical_stress_ratio_mean "
+              f"averages hardening and the peak, not a critical state (raise biaxial.final_axial_strain or "
+              f"biaxial.critical_state_fraction)", file=sys.stderr, flush=True)
     return StageOutput(ds, metrics)
 
 
@@ -239,7 +244,8 @@ def _metrics(cfg, ds, sched) -> dict:
     q = ds.stress_ratio.values
     e = ds.void_ratio.values
     i_peak = int(np.argmax(q))
-    cs = eps >= cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
+    cs_from = cfg.biaxial.critical_state_fraction * cfg.biaxial.final_axial_strain
+    cs = eps >= cs_from
     p0 = cfg.consolidation.confining_stress
     late = eps > 1e-3
     dil = dilatancy_rate(eps, ds.volumetric_strain.values)
@@ -248,6 +254,8 @@ def _metrics(cfg, ds, sched) -> dict:
         "axial_strain_at_peak": float(eps[i_peak]),
         "critical_stress_ratio_mean": float(np.mean(q[cs])),
         "critical_stress_ratio_std": float(np.std(q[cs])),
+        # a window that holds the peak averages hardening and peak: not a critical state (a run too short for one)
+        "critical_state_after_peak": bool(cs_from > eps[i_peak]),
         "void_ratio_min": float(e.min()),
         "void_ratio_final": float(e[-1]),
         "max_dilatancy_rate": float(np.max(dil)),

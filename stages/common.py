@@ -161,7 +161,15 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
         if on_chunk is not None:
             on_chunk(steps)
     m = sim.measure()
+    s11, s22 = np.diag(m["stress"])
+    kinetic = ""
+    if kinetic_tol is not None:
+        ratio = (m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0)) / max(
+            m["elastic_normal"] + m["elastic_tangential"], 1e-300)
+        kinetic = f", kinetic / elastic energy {ratio:.2e} ({section}.kinetic_tolerance = {kinetic_tol:g})"
     raise StageError(
-        f"[{label}] no equilibrium after {max_steps} steps: stress {np.diag(m['stress'])} Pa vs target {target} Pa, "
-        f"unbalanced force ratio {m['unbalanced_force_ratio']:.2e}; raise {section}.max_steps or "
-        f"{section}.servo_gain")
+        f"[{label}] no equilibrium after {max_steps} steps: sigma11 and sigma22 {s11 / target - 1:+.2e} and "
+        f"{s22 / target - 1:+.2e} off the target {target:.4g} Pa ({section}.stress_tolerance = {stress_tol:g}), "
+        f"unbalanced force ratio "
+        f"{m['unbalanced_force_ratio']:.2e} ({section}.unbalanced_tolerance = {unbalanced_tol:g}){kinetic}; raise "
+        f"{section}.max_steps (now {max_steps}) or {section}.servo_gain (now {gain:g})")

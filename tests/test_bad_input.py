@@ -103,9 +103,23 @@ class TestStageErrors:
         r = cli("run", "packing", "--config", "configs/smoke.yaml", "--set", "packing.max_steps=100",
                 "--set", "packing.check_every=50", "--results", str(results))
         assert r.returncode == 4, r.stderr
-        assert "error: [packing] no equilibrium after 100 steps" in r.stderr and "raise packing.max_steps or packing.servo_gain" in r.stderr
+        assert "error: [packing] no equilibrium after 100 steps: sigma11 and sigma22 " in r.stderr
+        assert "(packing.unbalanced_tolerance = 0.01); raise packing.max_steps (now 100) or packing.servo_gain (now " in r.stderr
         assert "Traceback" not in r.stderr
         assert snapshot(results) == before
+
+    def test_a_stage_with_checkpoints_that_fails_leaves_none_behind(self, results):
+        """The consolidation checkpoints every 1000 steps and runs out of its 3000: its checkpoints could only be
+        resumed into the same failure (another config has another key), so none is left, and a re-run says the same."""
+        before = snapshot(results)
+        args = ("run", "consolidation", "--config", "configs/smoke.yaml", "--set", "consolidation.max_steps=3000",
+                "--set", "execution.checkpoint_every_steps=1000", "--results", str(results))
+        first, again = cli(*args), cli(*args)
+        assert first.returncode == 4, first.stderr
+        assert "error: [consolidation: compaction] no equilibrium after 3000 steps" in first.stderr
+        assert "resuming from the checkpoint" not in again.stderr
+        assert again.returncode == 4 and again.stderr.splitlines()[-1] == first.stderr.splitlines()[-1]
+        assert not list(results.rglob("*.npz")) and snapshot(results) == before
 
     @pytest.mark.parametrize("signame, rc, said", [("SIGINT", 130, "interrupted"),
                                                    ("SIGTERM", 143, "stopped by SIGTERM")])

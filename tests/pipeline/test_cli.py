@@ -220,6 +220,31 @@ def test_diff_writes_numpy_scalars_as_plain_numbers():
     assert diff_datasets(a, b) == ["attribute peak: 2.5 != 2.75"]
 
 
+def test_diff_takes_nan_as_equal_to_nan():
+    import numpy as np
+    import xarray as xr
+
+    from pipeline.diff import diff_datasets
+    a = xr.Dataset({"x": ("n", [1.0, np.nan, 3.0])})
+    assert diff_datasets(a, a.copy(deep=True)) == [] and diff_datasets(a, a, rtol=1e-9) == []
+    assert diff_datasets(a, a.copy(data={"x": [1.0, 2.0, 3.0]})) == [
+        "variable x: 1 of 3 values differ; 1 NaN against a number (first at (1,))"]
+    assert diff_datasets(a, a.copy(data={"x": [2.0, 2.0, 3.5]})) == [
+        "variable x: 3 of 3 values differ; max abs 1 (at (0,)), max rel 0.5; 1 NaN against a number (first at (1,))"]
+
+
+def test_diff_of_two_stages_says_so_alone():
+    import xarray as xr
+
+    from pipeline.diff import diff_datasets
+    a = xr.Dataset({"x": ("n", [1.0])}, attrs={"stage": "biaxial"})
+    b = xr.Dataset({"y": ("m", [2.0, 3.0])}, attrs={"stage": "slip"})
+    assert diff_datasets(a, b) == ["artefacts of different stages: 'biaxial' and 'slip' (compare two artefacts of "
+                                   "one stage)"]
+    assert diff_datasets(a, b.assign_attrs(stage="biaxial")) == ["variable x: only in the first",
+                                                             "variable y: only in the second"]  # one stage: each
+
+
 def test_diff_can_leave_out_the_provenance_of_equal_data(tmp_path, capsys):
     """Two writes of the same data by different code: equal but for code_version and upstream_sha256."""
     import numpy as np

@@ -35,6 +35,12 @@ class TestLoad:
         for sec in data:
             assert set(data[sec] or {}) == set(PipelineConfig.model_fields[sec].annotation.model_fields), sec
 
+    def test_the_defaults_are_the_paper_run(self, tmp_path):
+        """A config that names no field (or leaves one out) gets configs/paper.yaml's value, not another."""
+        paper = load_config(REPO_CONFIGS / "paper.yaml")
+        bare = load_config(write(tmp_path, "{}\n", "paper.yaml"))
+        assert bare == paper
+
     def test_smoke_extends_paper_and_takes_its_own_name(self):
         cfg = load_config(REPO_CONFIGS / "smoke.yaml")
         assert cfg.name == "smoke" and cfg.scene.particles == 300 and cfg.contact.kn == 2.5e8
@@ -48,6 +54,22 @@ class TestLoad:
     def test_set_override(self):
         cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed=7", "contact.friction=0.25"])
         assert cfg.scene.seed == 7 and cfg.contact.friction == 0.25
+
+    def test_a_mapping_set_merges_into_its_section(self):
+        """--set 'contact={friction: 0.3}' sets that field only: the section's others keep the config's values."""
+        base = load_config(REPO_CONFIGS / "smoke.yaml")
+        cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["contact={friction: 0.3}", "biaxial={record_every_strain: 2e-3}"])
+        assert cfg.contact == base.contact.model_copy(update={"friction": 0.3})
+        assert cfg.biaxial == base.biaxial.model_copy(update={"record_every_strain": 2e-3})
+
+    def test_a_field_set_twice_through_a_mapping_is_refused(self):
+        with pytest.raises(ConfigError, match=r"--set contact.friction is given twice \('contact.friction=0.3' and "):
+            load_config(REPO_CONFIGS / "smoke.yaml", ["contact.friction=0.3", "contact={friction: 0.4}"])
+
+    def test_an_integer_may_be_written_with_an_exponent(self):
+        assert load_config(REPO_CONFIGS / "smoke.yaml", ["scene.particles=1e3"]).scene.particles == 1000
+        with pytest.raises(ConfigError, match="scene.particles"):
+            load_config(REPO_CONFIGS / "smoke.yaml", ["scene.particles=1.0005e3"])  # 1000.5
 
 
 BAD = [
@@ -72,6 +94,12 @@ BAD = [
     ("extends: nowhere.yaml\n", "extends a missing file"),
     ("slip:\n  strains: [0.1, 0.2, 0.3]\n", "ask for eps22 = 0.3, at or past biaxial.final_axial_strain = 0.25"),
     ("consolidation:\n  confining_stress: 3\n", "consolidation.confining_stress = 3 Pa is below packing.pressure"),
+    # YAML 1.1 reads these as booleans, which pydantic would take as 1 and 0
+    ("contact:\n  friction: yes\n", "contact.friction: must be a number, not a boolean"),
+    ("scene:\n  seed: true\n", "scene.seed: must be a number, not a boolean"),
+    ("slip:\n  strains: [0.01, on, 0.1]\n", "slip.strains: must be a number, not a boolean"),
+    ("biaxial:\n  snapshot_increment: 0.02\n  snapshot_every_strain: 0.01\n",
+     "biaxial.snapshot_increment \\(0.02\\) must be smaller than biaxial.snapshot_every_strain \\(0.01\\)"),
 ]
 
 
@@ -95,10 +123,13 @@ class TestBadInput:
     def test_missing_file(self, tmp_path):
         with pytest.raises(ConfigError, match="not found"):
             load_config(tmp_path / "absent.yaml")
+        with pytest.raises(ConfigError, match="is a folder, not a file"):
+            load_config(tmp_path)
 
-    def test_bad_override(self):
-        with pytest.raises(ConfigError, match="expected section.field=value"):
-            load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed"])
+    @pytest.mark.parametrize("text", ["scene.seed", "=3", "scene..seed=3"])
+    def test_bad_override(self, text):
+        with pytest.raises(ConfigError, match="expected section.field=value, e.g. --set scene.seed=2"):
+            load_config(REPO_CONFIGS / "smoke.yaml", [text])
 
     def test_unstable_dt_allowed_explicitly(self, tmp_path):
         p = write(tmp_path, "integration:\n  dt: 1.0e-5\n  allow_unstable_dt: true\n")

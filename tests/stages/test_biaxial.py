@@ -5,9 +5,11 @@ import numpy as np
 import xarray as xr
 
 from pipeline.dem import CellControl, Simulation
-from stages.biaxial import ENERGY_TERMS, _snapshot, energy_closure, overlapping
+from pipeline.config import load_config
+from stages.biaxial import ENERGY_TERMS, _metrics, _snapshot, energy_closure, overlapping
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden" / "smoke" / "biaxial.nc"
+SMOKE = Path(__file__).resolve().parents[2] / "configs" / "smoke.yaml"
 
 
 def _series(n=50, leak_from=None, leak=0.0):
@@ -68,6 +70,27 @@ class TestEnergyClosure:
             m = energy_closure(ds.load(), 0.01)
         assert m["energy_boundary_work_J"] > 0
         assert m["energy_balance_closed"] is True and m["energy_closure_residual"] < 1e-2, m
+
+
+class TestCriticalState:
+    """critical_stress_ratio_mean averages eps22 >= critical_state_fraction x final_axial_strain; a window that holds
+    the peak is flagged (the smoke run's 6 % of strain: window from 3.6 %, peak at 5.5 %)."""
+
+    def _metrics(self, *overrides):
+        cfg = load_config(SMOKE, list(overrides))
+        with xr.open_dataset(GOLDEN) as ds:
+            return _metrics(cfg, ds.load(), {"rate": 1.0, "n_total": 1}), ds.axial_strain.values, ds.stress_ratio.values
+
+    def test_a_window_that_holds_the_peak_is_flagged(self):
+        m, eps, q = self._metrics()
+        assert eps[np.argmax(q)] == m["axial_strain_at_peak"] > 0.6 * 0.06
+        assert m["critical_state_after_peak"] is False
+
+    def test_a_window_after_the_peak_is_not(self):
+        m, eps, q = self._metrics("biaxial.critical_state_fraction=0.95")  # from 5.7 %
+        assert m["critical_state_after_peak"] is True
+        assert np.isclose(m["critical_stress_ratio_mean"], q[eps >= 0.95 * 0.06].mean(), rtol=0, atol=1e-15)
+        assert m["critical_stress_ratio_mean"] < m["peak_stress_ratio"]
 
 
 class TestSnapshotContacts:
