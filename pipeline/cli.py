@@ -51,13 +51,15 @@ def _tolerance(text: str) -> float:
     return value
 
 
-class _Once(argparse.Action):
-    """An option that may be given once: a second value would silently replace the first."""
+class OnceOption(argparse.Action):
+    """An option that may be given once: a second value would silently replace the first (argparse keeps the last)."""
 
     def __call__(self, parser, namespace, values, option_string=None):
         if getattr(namespace, f"_{self.dest}_given", False):
-            hint = (" (a config can extend another with `extends:`, and --set overrides a field)"
-                    if self.dest == "config" else "")
+            hint = ""
+            if self.dest == "config":  # what two configs were likely meant for
+                hint = (" (a config can extend another with `extends:`, and --set overrides a field)"
+                        if "--set" in parser._option_string_actions else " (a config can extend another with `extends:`)")
             parser.error(f"{option_string} is given twice ({getattr(namespace, self.dest)} and {values}): give one"
                          f"{hint}")
         setattr(namespace, f"_{self.dest}_given", True)
@@ -75,11 +77,11 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def with_config(sp):
-        sp.add_argument("--config", default=DEFAULT_CONFIG, action=_Once,
+        sp.add_argument("--config", default=DEFAULT_CONFIG, action=OnceOption,
                         help=f"YAML config (default {DEFAULT_CONFIG})")
         sp.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override one config field (repeatable, each field once)")
-        sp.add_argument("--results", default="results", action=_Once, help="results root folder (default results/)")
+        sp.add_argument("--results", default="results", action=OnceOption, help="results root folder (default results/)")
         return sp
 
     def _command(name, help):
@@ -111,7 +113,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="leave out the attributes that change with the code but not the data (code_version, "
                          "upstream_sha256), as the golden comparison does")
     sp = _command("bless", help="regenerate the golden smoke artefacts under tests/golden/ (deliberately)")
-    sp.add_argument("--config", default="configs/smoke.yaml", help="the config whose references to renew (smoke)")
+    sp.add_argument("--config", default="configs/smoke.yaml", action=OnceOption,
+                    help="the config whose references to renew (smoke)")
     sp = _command("dvc-yaml", help="write dvc.yaml from the stage declarations")
     sp.add_argument("--check", action="store_true", help="exit 1 if the committed dvc.yaml is stale")
     sp.add_argument("--output", default="dvc.yaml", help="where to write it (dvc.yaml)")

@@ -7,10 +7,12 @@ file may ``extends: other.yaml`` (resolved relative to itself) and override a fe
 """
 from __future__ import annotations
 
+import decimal
 import math
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -44,17 +46,17 @@ def _number_type(annotation) -> type | None:
 def _refuse_booleans(value, what: type) -> Any:
     """value for a number field: a boolean refused (YAML reads yes/no/on/off/true/false as booleans, and pydantic
     would take them as 1 and 0), and an integer written with an exponent ('1e5', which YAML leaves a string) read."""
-    if isinstance(value, bool):
+    if isinstance(value, (bool, np.bool_)):
         raise ValueError("must be a number, not a boolean (YAML reads yes, no, on, off, true and false as booleans)")
-    if isinstance(value, list):
-        return [_refuse_booleans(v, what) for v in value]
+    if isinstance(value, (list, tuple)):
+        return type(value)(_refuse_booleans(v, what) for v in value)
     if what is int and isinstance(value, str):
         try:
-            x = float(value)
-        except ValueError:
+            d = decimal.Decimal(value.strip())
+        except decimal.InvalidOperation:
             return value  # pydantic's own message
-        if x.is_integer() and abs(x) <= 2 ** 53:  # exact as a float, so exactly this integer
-            return int(x)
+        if d.is_finite() and d == d.to_integral_value():  # exact at any size, unlike a float
+            return int(d)
     return value
 
 
@@ -176,8 +178,8 @@ class BiaxialConfig(Section):
     @model_validator(mode="after")
     def _increments(self) -> "BiaxialConfig":
         if self.snapshot_increment >= self.snapshot_every_strain:
-            raise ValueError(f"biaxial.snapshot_increment ({self.snapshot_increment:g}) must be smaller than "
-                             f"biaxial.snapshot_every_strain ({self.snapshot_every_strain:g})")
+            raise ValueError(f"snapshot_increment ({self.snapshot_increment:g}) must be smaller than "
+                             f"snapshot_every_strain ({self.snapshot_every_strain:g})")
         return self
 
 
@@ -314,7 +316,6 @@ class PipelineConfig(Section):
     @property
     def dt_critical(self) -> float:
         """Critical time step estimate of the smallest disc [s]."""
-        import numpy as np
         from pipeline.dem import critical_time_step
         s, c = self.scene, self.contact
         r_min = 0.5 * s.d_min_ratio * s.d50
@@ -400,9 +401,12 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         raise ConfigError(f"--set {text!r}: empty name in {key!r} (expected section.field=value, e.g. "
                           f"--set scene.seed=2)")
     try:
-        value = yaml.safe_load(raw)
+        value = yaml.load(raw, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass: a key twice is refused
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {text!r}: value is not valid YAML: {exc}") from None
+    if value == {}:
+        raise ConfigError(f"--set {text!r}: an empty mapping sets nothing (give the fields, e.g. "
+                          f"--set '{key.strip()}={{field: value}}', or section.field=value)")
     return parts, value
 
 

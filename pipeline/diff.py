@@ -51,20 +51,23 @@ def diff_datasets(a: xr.Dataset, b: xr.Dataset, rtol: float = 0.0, atol: float =
         x, y = np.asarray(va.values), np.asarray(vb.values)
         if x.dtype.kind in "fc" or y.dtype.kind in "fc":
             x64, y64 = x.astype(np.float64), y.astype(np.float64)
-            both_nan = np.isnan(x64) & np.isnan(y64)
-            err = np.where(both_nan, 0.0, np.abs(x64 - y64))
-            bad = ~both_nan & ~(err <= atol + rtol * np.abs(y64))  # not rtol * |NaN|: NaN equals NaN
+            finite = np.isfinite(x64) & np.isfinite(y64)
+            with np.errstate(invalid="ignore", over="ignore"):
+                err = np.where(finite, np.abs(x64 - y64), 0.0)
+                close = finite & (err <= atol + rtol * np.abs(y64))
+            # NaN equals NaN and inf equals inf; any other non-finite value differs from what it meets, at any tolerance
+            bad = ~close & ~(np.isnan(x64) & np.isnan(y64)) & ~(x64 == y64)
             if bad.any():
                 at = lambda flat: tuple(int(i) for i in np.unravel_index(flat, err.shape)) if err.ndim else ()  # noqa: E731
-                one_nan = np.isnan(x64) != np.isnan(y64)  # NaN against a number: no size to the difference
-                numbers = bad & ~one_nan
+                numbers = bad & finite
                 line = f"variable {n}: {int(bad.sum())} of {x.size} values differ"
                 if numbers.any():
                     scale = np.maximum(np.abs(y64), np.finfo(float).tiny)
                     line += (f"; max abs {np.max(err[numbers]):.3g} (at {at(np.argmax(np.where(numbers, err, -1.0)))}),"
                              f" max rel {np.max((err / scale)[numbers]):.3g}")
-                if one_nan.any():
-                    line += f"; {int(one_nan.sum())} NaN against a number (first at {at(np.argmax(one_nan))})"
+                others = bad & ~finite  # NaN or inf against another value: no size to the difference
+                if others.any():
+                    line += f"; {int(others.sum())} NaN or inf against another value (first at {at(np.argmax(others))})"
                 out.append(line)
         elif not np.array_equal(x, y):
             out.append(f"variable {n}: {int(np.sum(x != y))} of {x.size} values differ")

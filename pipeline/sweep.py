@@ -371,10 +371,11 @@ def run_variant(base: str, overrides: list[str], results_root: str, log_path: st
 # ---------------------------------------------------------------------------- the client
 
 def add_arguments(parser) -> None:
+    from pipeline.cli import OnceOption  # stdlib only at import: no cycle
     parser.add_argument("file", help="sweep file, e.g. configs/sweeps/smoke-friction.yaml")
     parser.add_argument("--scheduler", default=None, help="address of a running scheduler, tcp://host:8786")
     parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
-    parser.add_argument("--results", default="results", help="results root folder (default results/)")
+    parser.add_argument("--results", default="results", action=OnceOption, help="results root folder (default results/)")
     parser.add_argument("--dry-run", action="store_true",
                         help="validate, print the variants, their serial commands and the sharing plan; run nothing")
     parser.add_argument("--progress-interval", type=float, default=5.0, help="seconds between progress lines")

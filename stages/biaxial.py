@@ -122,9 +122,9 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
               f"{cfg.biaxial.energy_closure_tolerance:g} ({fix})", file=sys.stderr, flush=True)
     if not metrics["critical_state_after_peak"]:
         print(f"  [biaxial] WARNING: the critical-state window (eps22 >= {100 * ds.attrs['critical_state_from_strain']:.3g} %"
-              f") holds the peak (eps22 = {100 * metrics['axial_strain_at_peak']:.3g} %): critical_stress_ratio_mean "
-              f"averages hardening and the peak, not a critical state (raise biaxial.final_axial_strain or "
-              f"biaxial.critical_state_fraction)", file=sys.stderr, flush=True)
+              f") holds the stress ratio's peak (eps22 = {100 * metrics['axial_strain_at_peak']:.3g} %): unless the curve "
+              f"is flat there, critical_stress_ratio_mean is not a critical-state value (raise "
+              f"biaxial.final_axial_strain or biaxial.critical_state_fraction)", file=sys.stderr, flush=True)
     return StageOutput(ds, metrics)
 
 
@@ -254,7 +254,8 @@ def _metrics(cfg, ds, sched) -> dict:
         "axial_strain_at_peak": float(eps[i_peak]),
         "critical_stress_ratio_mean": float(np.mean(q[cs])),
         "critical_stress_ratio_std": float(np.std(q[cs])),
-        # a window that holds the peak averages hardening and peak: not a critical state (a run too short for one)
+        # whether the window starts after the peak; one that holds it averages hardening and peak unless the curve is
+        # flat there (a run too short for a critical state, as the smoke run)
         "critical_state_after_peak": bool(cs_from > eps[i_peak]),
         "void_ratio_min": float(e.min()),
         "void_ratio_final": float(e[-1]),

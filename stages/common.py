@@ -168,8 +168,8 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
             m["elastic_normal"] + m["elastic_tangential"], 1e-300)
         kinetic = f", kinetic / elastic energy {ratio:.2e} ({section}.kinetic_tolerance = {kinetic_tol:g})"
     raise StageError(
-        f"[{label}] no equilibrium after {max_steps} steps: sigma11 and sigma22 {s11 / target - 1:+.2e} and "
-        f"{s22 / target - 1:+.2e} off the target {target:.4g} Pa ({section}.stress_tolerance = {stress_tol:g}), "
-        f"unbalanced force ratio "
+        f"[{label}] no equilibrium after {max_steps} steps: sigma11 {s11:.8g} Pa and sigma22 {s22:.8g} Pa against "
+        f"the target {target:.8g} Pa (relative {s11 / target - 1:+.2e} and {s22 / target - 1:+.2e}; "
+        f"{section}.stress_tolerance = {stress_tol:g}), unbalanced force ratio "
         f"{m['unbalanced_force_ratio']:.2e} ({section}.unbalanced_tolerance = {unbalanced_tol:g}){kinetic}; raise "
         f"{section}.max_steps (now {max_steps}) or {section}.servo_gain (now {gain:g})")

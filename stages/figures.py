@@ -42,9 +42,9 @@ def _mark_stages(ax, slip: xr.Dataset, x, y, crit_from: float, y_ratio) -> None:
         e = float(slip.stage_strain.values[k])
         ax.plot([100 * e], [np.interp(e, x, y)], "o", color=STAGE_COLOURS[k], ms=7,
                 label=f"({'abc'[k]}) {label}, eps22 = {100 * e:.2f} %")
-    # a window that holds the peak is not a critical state (a short run, as the smoke config's): say what it is
+    # a window that holds the peak is seldom a critical state (a short run, as the smoke config's): say what it is
     window = ("critical state (averaged)" if crit_from > x[int(np.argmax(y_ratio))] else
-              "averaged window (holds the peak: no critical state)")
+              "averaged window (holds the peak)")
     ax.axvspan(100 * crit_from, 100 * x[-1], color="0.9", zorder=0, label=window)
 
 

@@ -103,7 +103,7 @@ class TestStageErrors:
         r = cli("run", "packing", "--config", "configs/smoke.yaml", "--set", "packing.max_steps=100",
                 "--set", "packing.check_every=50", "--results", str(results))
         assert r.returncode == 4, r.stderr
-        assert "error: [packing] no equilibrium after 100 steps: sigma11 and sigma22 " in r.stderr
+        assert "error: [packing] no equilibrium after 100 steps: sigma11 " in r.stderr and " Pa (relative " in r.stderr
         assert "(packing.unbalanced_tolerance = 0.01); raise packing.max_steps (now 100) or packing.servo_gain (now " in r.stderr
         assert "Traceback" not in r.stderr
         assert snapshot(results) == before

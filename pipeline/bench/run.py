@@ -56,13 +56,15 @@ def _at_least(lowest, kind=int):
 
 
 def add_arguments(parser) -> None:
+    from pipeline.cli import OnceOption  # stdlib only at import: no cycle
     parser.add_argument("--particles", type=_at_least(16), default=4000, help="number of discs N (default 4000)")
     parser.add_argument("--steps", type=_at_least(1), default=2000, help="timed steps (default 2000)")
     parser.add_argument("--warmup", type=_at_least(0), default=200, help="untimed steps first (default 200)")
     parser.add_argument("--threads", type=_at_least(1), default=1, help="numba threads (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--vs-lammps", action="store_true", help="also run the scene in LAMMPS (1 process)")
-    parser.add_argument("--config", default=str(ROOT / "configs" / "paper.yaml"), help="config (paper)")
+    parser.add_argument("--config", default=str(ROOT / "configs" / "paper.yaml"), action=OnceOption,
+                        help="config (paper)")
     parser.add_argument("--packing", default=None,
                         help="consolidation.nc to start from (default results/<config name>/consolidation.nc)")
     parser.add_argument("--no-sort", action="store_true",

@@ -114,6 +114,7 @@ class TestHandlersAlwaysRestored:
         def worker():
             with graceful_interrupt():
                 seen["handler"] = signal.getsignal(signal.SIGTERM)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # as at a terminal (a background job ignores it)
         with graceful_interrupt():
             os.kill(os.getpid(), signal.SIGINT)  # the main thread's stage flagged a Ctrl-C
             mine = signal.getsignal(signal.SIGTERM)

@@ -35,6 +35,18 @@ class TestBadInput:
         assert needle in r.stderr
         assert not (tmp_path / "res").exists()
 
+    @pytest.mark.parametrize("args, needle", [
+        (["bench", "--config", "configs/smoke.yaml", "--config", "configs/paper.yaml"],
+         "--config is given twice (configs/smoke.yaml and configs/paper.yaml): give one (a config can extend another "
+         "with `extends:`)\n"),  # bench has no --set to suggest
+        (["bless", "--config", "configs/smoke.yaml", "--config", "configs/paper.yaml"], "--config is given twice"),
+        (["sweep", "configs/sweeps/smoke-friction.yaml", "--results", "a", "--results", "b"],
+         "--results is given twice (a and b): give one\n"),
+    ])
+    def test_the_other_commands_take_an_option_once_too(self, args, needle):
+        r = cli(*args)
+        assert r.returncode == 2 and needle in r.stderr, r.stderr
+
     def test_diff_of_missing_file_exits_2(self, tmp_path):
         r = cli("diff", str(tmp_path / "a.nc"), str(tmp_path / "b.nc"))
         assert r.returncode == 2 and "no such artefact" in r.stderr
@@ -220,17 +232,25 @@ def test_diff_writes_numpy_scalars_as_plain_numbers():
     assert diff_datasets(a, b) == ["attribute peak: 2.5 != 2.75"]
 
 
-def test_diff_takes_nan_as_equal_to_nan():
+def test_diff_takes_nan_as_equal_to_nan_and_inf_to_inf():
+    import warnings
+
     import numpy as np
     import xarray as xr
 
     from pipeline.diff import diff_datasets
-    a = xr.Dataset({"x": ("n", [1.0, np.nan, 3.0])})
-    assert diff_datasets(a, a.copy(deep=True)) == [] and diff_datasets(a, a, rtol=1e-9) == []
-    assert diff_datasets(a, a.copy(data={"x": [1.0, 2.0, 3.0]})) == [
-        "variable x: 1 of 3 values differ; 1 NaN against a number (first at (1,))"]
-    assert diff_datasets(a, a.copy(data={"x": [2.0, 2.0, 3.5]})) == [
-        "variable x: 3 of 3 values differ; max abs 1 (at (0,)), max rel 0.5; 1 NaN against a number (first at (1,))"]
+    a = xr.Dataset({"x": ("n", [1.0, np.nan, 3.0, np.inf])})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning from inf - inf
+        assert diff_datasets(a, a.copy(deep=True)) == [] and diff_datasets(a, a, rtol=1e-9, atol=1e-9) == []
+    assert diff_datasets(a, a.copy(data={"x": [1.0, 2.0, 3.0, np.inf]})) == [
+        "variable x: 1 of 4 values differ; 1 NaN or inf against another value (first at (1,))"]
+    assert diff_datasets(a, a.copy(data={"x": [2.0, 2.0, 3.5, -np.inf]})) == [
+        "variable x: 4 of 4 values differ; max abs 1 (at (0,)), max rel 0.5; 2 NaN or inf against another value "
+        "(first at (1,))"]
+    # a finite value against inf differs at any relative tolerance (rtol |inf| would admit it)
+    assert diff_datasets(a.copy(data={"x": [1.0, np.nan, 3.0, 5.0]}), a, rtol=0.1) == [
+        "variable x: 1 of 4 values differ; 1 NaN or inf against another value (first at (3,))"]
 
 
 def test_diff_of_two_stages_says_so_alone():

@@ -57,10 +57,18 @@ class TestLoad:
 
     def test_a_mapping_set_merges_into_its_section(self):
         """--set 'contact={friction: 0.3}' sets that field only: the section's others keep the config's values."""
-        base = load_config(REPO_CONFIGS / "smoke.yaml")
-        cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["contact={friction: 0.3}", "biaxial={record_every_strain: 2e-3}"])
-        assert cfg.contact == base.contact.model_copy(update={"friction": 0.3})
+        base = load_config(REPO_CONFIGS / "smoke.yaml")  # its scene and biaxial differ from the defaults
+        cfg = load_config(REPO_CONFIGS / "smoke.yaml", ["scene={seed: 7}", "biaxial={record_every_strain: 2e-3}"])
+        assert cfg.scene == base.scene.model_copy(update={"seed": 7}) and cfg.scene.particles == 300
         assert cfg.biaxial == base.biaxial.model_copy(update={"record_every_strain": 2e-3})
+
+    @pytest.mark.parametrize("text, needle", [
+        ("contact={friction: 0.3, friction: 0.4}", "duplicate key 'friction'"),
+        ("contact={}", "an empty mapping sets nothing"),
+    ])
+    def test_a_mapping_set_refuses_what_it_cannot_mean(self, text, needle):
+        with pytest.raises(ConfigError, match=needle):
+            load_config(REPO_CONFIGS / "smoke.yaml", [text])
 
     def test_a_field_set_twice_through_a_mapping_is_refused(self):
         with pytest.raises(ConfigError, match=r"--set contact.friction is given twice \('contact.friction=0.3' and "):
@@ -68,6 +76,9 @@ class TestLoad:
 
     def test_an_integer_may_be_written_with_an_exponent(self):
         assert load_config(REPO_CONFIGS / "smoke.yaml", ["scene.particles=1e3"]).scene.particles == 1000
+        assert load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed=1e18"]).scene.seed == 10 ** 18  # exact
+        assert load_config(REPO_CONFIGS / "smoke.yaml", ["scene.seed=12345678901234567e2"]).scene.seed == \
+            1234567890123456700
         with pytest.raises(ConfigError, match="scene.particles"):
             load_config(REPO_CONFIGS / "smoke.yaml", ["scene.particles=1.0005e3"])  # 1000.5
 
@@ -99,7 +110,7 @@ BAD = [
     ("scene:\n  seed: true\n", "scene.seed: must be a number, not a boolean"),
     ("slip:\n  strains: [0.01, on, 0.1]\n", "slip.strains: must be a number, not a boolean"),
     ("biaxial:\n  snapshot_increment: 0.02\n  snapshot_every_strain: 0.01\n",
-     "biaxial.snapshot_increment \\(0.02\\) must be smaller than biaxial.snapshot_every_strain \\(0.01\\)"),
+     "biaxial: snapshot_increment \\(0.02\\) must be smaller than snapshot_every_strain \\(0.01\\)"),
 ]
 
 
@@ -119,6 +130,13 @@ class TestBadInput:
     def test_an_unhashable_key_is_a_config_error(self, tmp_path):
         with pytest.raises(ConfigError, match="YAML syntax error"):
             load_config(write(tmp_path, "? [1, 2]\n: 3\n"))
+
+    def test_numpy_booleans_and_tuples_are_refused_too(self):
+        import numpy as np
+        with pytest.raises(ConfigError, match="contact.friction: must be a number, not a boolean"):
+            build_config({"name": "t", "contact": {"friction": np.True_}})
+        with pytest.raises(ConfigError, match="slip.strains: must be a number, not a boolean"):
+            build_config({"name": "t", "slip": {"strains": (0.01, True, 0.1)}})
 
     def test_missing_file(self, tmp_path):
         with pytest.raises(ConfigError, match="not found"):
