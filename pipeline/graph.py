@@ -56,11 +56,13 @@ def _metrics_problem(path: Path) -> list[str]:
 
 @dataclass
 class StageOutput:
-    """What a stage's compute returns: one dataset, small metrics, optional extra files."""
+    """What a stage's compute returns: one dataset, small metrics, optional extra files, and warnings about the
+    result (the runner logs them as the stage finishes; a study that calls compute itself keeps what it reports)."""
 
     dataset: xr.Dataset
     metrics: dict[str, Any]
     files: dict[str, bytes] = field(default_factory=dict)  # relative to the stage's extra folder
+    warnings: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -295,6 +297,8 @@ class Graph:
                 raise
             stop = ckpt is not None and interrupt_requested()  # it came as the stage finished: keep it, stop after
         wall = time.perf_counter() - t0
+        for line in out.warnings:
+            self.log(f"  [{name}] WARNING: {line}")
         digest = write_artefact(out.dataset, self.artefact_path(name), stage=name,
                                 config_json=json.dumps(parts["config"], sort_keys=True, separators=(",", ":")),
                                 upstream={k: v for k, v in parts["upstream"].items() if v},

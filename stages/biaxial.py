@@ -111,21 +111,22 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
 
     ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
     metrics = _metrics(cfg, ds, sched)
+    warnings = []
     if metrics.get("energy_balance_closed") is False:
         # a ringing servo breaks the balance too, and a smaller dt makes it ring more (Simulation.servo_loop_gain)
         fix = (f"the sigma11 servo's loop gain reached {metrics['servo_loop_gain_max']:.2f}: lower biaxial.servo_gain"
                if metrics["servo_loop_gain_max"] >= SERVO_SUSPECT_GAIN else
                "lower integration.dt or biaxial.inertial_number")
-        print(f"  [biaxial] WARNING: the energy balance stopped closing at eps22 = "
-              f"{metrics['energy_balance_broken_at_axial_strain']:.4g}: worst |W - dE - D| / W = "
-              f"{metrics['energy_closure_worst']:.3g} > biaxial.energy_closure_tolerance = "
-              f"{cfg.biaxial.energy_closure_tolerance:g} ({fix})", file=sys.stderr, flush=True)
+        warnings.append(f"the energy balance stopped closing at eps22 = "
+                        f"{metrics['energy_balance_broken_at_axial_strain']:.4g}: worst |W - dE - D| / W = "
+                        f"{metrics['energy_closure_worst']:.3g} > biaxial.energy_closure_tolerance = "
+                        f"{cfg.biaxial.energy_closure_tolerance:g} ({fix})")
     if not metrics["critical_state_after_peak"]:
-        print(f"  [biaxial] WARNING: the critical-state window (eps22 >= {100 * ds.attrs['critical_state_from_strain']:.3g} %"
-              f") holds the stress ratio's peak (eps22 = {100 * metrics['axial_strain_at_peak']:.3g} %): unless the curve "
-              f"is flat there, critical_stress_ratio_mean is not a critical-state value (raise "
-              f"biaxial.final_axial_strain or biaxial.critical_state_fraction)", file=sys.stderr, flush=True)
-    return StageOutput(ds, metrics)
+        warnings.append(f"the critical-state window (eps22 >= {100 * ds.attrs['critical_state_from_strain']:.3g} %) "
+                        f"holds the stress ratio's peak (eps22 = {100 * metrics['axial_strain_at_peak']:.3g} %): unless "
+                        f"the curve is flat there, critical_stress_ratio_mean is not a critical-state value (raise "
+                        f"biaxial.final_axial_strain or biaxial.critical_state_fraction)")
+    return StageOutput(ds, metrics, warnings=warnings)
 
 
 def _record(sim, done: int, control: CellControl) -> dict:

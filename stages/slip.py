@@ -14,7 +14,6 @@ previous stage's (:func:`choose_pairs`), and a run too short for a stage says so
 """
 from __future__ import annotations
 
-import sys
 
 import numpy as np
 import xarray as xr
@@ -135,8 +134,6 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
     results = [pair_slip(cfg, vc, b, p) for p in range(vc.sizes["pair"])]
     targets = stage_strains(cfg, b)
     chosen, problems = choose_pairs(pair_eps, targets)
-    for line in problems:
-        print(f"  [slip] WARNING: {line}", file=sys.stderr, flush=True)
 
     v: dict[str, xr.Variable] = {
         "pair_axial_strain": var(("pair",), pair_eps, "1", "eps22 of the pair's first snapshot"),
@@ -190,4 +187,4 @@ def compute(cfg: PipelineConfig, inputs: dict) -> StageOutput:
             metrics[f"{label}_{sense}_mean"] = r["stats"]["mean"]
             metrics[f"{label}_{sense}_negative_area_fraction"] = r["stats"]["negative_area_fraction"]
             metrics[f"{label}_{sense}_top10_share"] = r["stats"]["top_share"]
-    return StageOutput(ds, metrics)
+    return StageOutput(ds, metrics, warnings=list(problems))

@@ -37,6 +37,11 @@ def compute_c(cfg, inputs):
     return StageOutput(ds, {})
 
 
+def compute_a_with_a_warning(cfg, inputs):
+    out = compute_a(cfg, inputs)
+    return StageOutput(out.dataset, out.metrics, warnings=["the window holds the peak"])
+
+
 def explode(cfg, inputs):
     raise RuntimeError("boom")
 
@@ -200,6 +205,16 @@ class TestOutputs:
             assert ds.attrs["code_version"].startswith("0.1.0+code.")
         assert (g.folder / "figs" / "fig.txt").read_bytes() == b"figure"
         assert json.loads(g.metrics_path("a").read_text())["seed"] == 1
+
+    def test_a_stages_warnings_are_logged_as_it_finishes(self, scene, tmp_path):
+        make, code = scene
+        said = []
+        stage = Stage("a", "first", ("scene",), (), "tests.pipeline.test_graph:compute_a_with_a_warning",
+                      (str(code["a"]),))
+        g = Graph([stage], make().config, tmp_path / "results", log=said.append)
+        g.run("a")
+        assert said[-2:] == ["  [a] WARNING: the window holds the peak", f"[a] wrote {g.artefact_path('a')} in "
+                             + said[-1].rsplit(" in ", 1)[1]]
 
     def test_failed_stage_leaves_no_artefact_and_no_stamp(self, scene, tmp_path):
         make, code = scene
