@@ -111,6 +111,7 @@ def compute(cfg: PipelineConfig, inputs: dict, checkpoint: Checkpointer | None =
 
     ds = _dataset(cfg, records, snaps, h0, sched, step0, np.asarray(sim.state()["radii"]))
     metrics = _metrics(cfg, ds, sched)
+    ds.attrs["critical_state_after_peak"] = int(metrics["critical_state_after_peak"])  # for the figures; 0 / 1 in NetCDF
     warnings = []
     if metrics.get("energy_balance_closed") is False:
         # a ringing servo breaks the balance too, and a smaller dt makes it ring more (Simulation.servo_loop_gain)

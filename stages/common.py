@@ -138,13 +138,16 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
     control = CellControl(mode=("stress", "stress"), target_stress=(target, target),
                           servo_gain=gain, max_strain_rate=max_rate)
 
+    def kinetic_and_elastic(m) -> tuple[float, float]:
+        return (m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0),
+                max(m["elastic_normal"] + m["elastic_tangential"], 1e-300))
+
     def done(m) -> bool:
         s = np.asarray(m["stress"])
-        elastic = m["elastic_normal"] + m["elastic_tangential"]
-        kinetic = m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0)
+        kinetic, elastic = kinetic_and_elastic(m)
         return bool(max(abs(s[0, 0] - target), abs(s[1, 1] - target)) <= stress_tol * target
                     and m["unbalanced_force_ratio"] <= unbalanced_tol
-                    and (kinetic_tol is None or kinetic <= kinetic_tol * max(elastic, 1e-300)))
+                    and (kinetic_tol is None or kinetic <= kinetic_tol * elastic))
 
     progress = Progress(label, max_steps, budget=True)
     chunk = max_steps if chunk_steps is None else max(check_every, chunk_steps // check_every * check_every)
@@ -164,9 +167,8 @@ def compact(sim: Simulation, target: float, *, gain: float, max_rate: float, str
     s11, s22 = np.diag(m["stress"])
     kinetic = ""
     if kinetic_tol is not None:
-        ratio = (m["kinetic_energy"] + m.get("rotational_kinetic_energy", 0.0)) / max(
-            m["elastic_normal"] + m["elastic_tangential"], 1e-300)
-        kinetic = f", kinetic / elastic energy {ratio:.2e} ({section}.kinetic_tolerance = {kinetic_tol:g})"
+        k, e = kinetic_and_elastic(m)
+        kinetic = f", kinetic / elastic energy {k / e:.2e} ({section}.kinetic_tolerance = {kinetic_tol:g})"
     raise StageError(
         f"[{label}] no equilibrium after {max_steps} steps: sigma11 {s11:.8g} Pa and sigma22 {s22:.8g} Pa against "
         f"the target {target:.8g} Pa (relative {s11 / target - 1:+.2e} and {s22 / target - 1:+.2e}; "

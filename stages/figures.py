@@ -35,24 +35,22 @@ def _save(fig, cfg: PipelineConfig, stem: str) -> dict[str, bytes]:
     return out
 
 
-def _mark_stages(ax, slip: xr.Dataset, x, y, crit_from: float, y_ratio) -> None:
-    """The stages (a) - (c) on the curve y(x), and the critical-state window from crit_from (eps22; y_ratio: the
-    stress ratio, whose peak the window must follow)."""
+def _mark_stages(ax, slip: xr.Dataset, x, y, b: xr.Dataset) -> None:
+    """The stages (a) - (c) on the curve y(x), and the biaxial run b's critical-state window."""
     for k, label in enumerate(slip.stage.values):
         e = float(slip.stage_strain.values[k])
         ax.plot([100 * e], [np.interp(e, x, y)], "o", color=STAGE_COLOURS[k], ms=7,
                 label=f"({'abc'[k]}) {label}, eps22 = {100 * e:.2f} %")
     # a window that holds the peak is seldom a critical state (a short run, as the smoke config's): say what it is
-    window = ("critical state (averaged)" if crit_from > x[int(np.argmax(y_ratio))] else
-              "averaged window (holds the peak)")
-    ax.axvspan(100 * crit_from, 100 * x[-1], color="0.9", zorder=0, label=window)
+    window = "critical state (averaged)" if b.attrs["critical_state_after_peak"] else "averaged window (holds the peak)"
+    ax.axvspan(100 * float(b.attrs["critical_state_from_strain"]), 100 * x[-1], color="0.9", zorder=0, label=window)
 
 
 def figure3(cfg, b, slip) -> dict[str, bytes]:
     fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
     eps, r = b.axial_strain.values, b.stress_ratio.values
     ax.plot(100 * eps, r, "k-", lw=1.2)
-    _mark_stages(ax, slip, eps, r, float(b.attrs["critical_state_from_strain"]), r)
+    _mark_stages(ax, slip, eps, r, b)
     ax.set_xlabel(r"axial strain $\varepsilon_{22}$ (%)")
     ax.set_ylabel(r"stress ratio $\sigma_{22}/\sigma_{11}$ (-)")
     ax.set_title(f"Fig. 3: stress ratio, {b.sizes['particle']} discs")
@@ -64,7 +62,7 @@ def figure4(cfg, b, slip) -> dict[str, bytes]:
     fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
     eps, e = b.axial_strain.values, b.void_ratio.values
     ax.plot(100 * eps, e, "k-", lw=1.2)
-    _mark_stages(ax, slip, eps, e, float(b.attrs["critical_state_from_strain"]), b.stress_ratio.values)
+    _mark_stages(ax, slip, eps, e, b)
     ax.set_xlabel(r"axial strain $\varepsilon_{22}$ (%)")
     ax.set_ylabel("void ratio e (-)")
     ax.set_title("Fig. 4: void ratio")

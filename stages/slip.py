@@ -14,7 +14,6 @@ previous stage's (:func:`choose_pairs`), and a run too short for a stage says so
 """
 from __future__ import annotations
 
-
 import numpy as np
 import xarray as xr
 
